@@ -63,36 +63,39 @@ class SigSwitch:
             powers * (powers - 1) * (powers - 2) * phi ** (powers - 3),
         ]
         rhs = [phi**q, q * phi ** (q - 1), q * (q - 1) * phi ** (q - 2), q * (q - 1) * (q - 2) * phi ** (q - 3)]
-        self.c1, self.c3, self.c5, self.c7 = (float(c) for c in np.linalg.solve(np.array(rows), rhs))
-        # Bound methods looked up once: the law calls these ~20 times per control step.
-        self.functions = (self.value, self.d1, self.d2, self.d3)
+        c1, c3, c5, c7 = (float(c) for c in np.linalg.solve(np.array(rows), rhs))
+        self.c1, self.c3, self.c5, self.c7 = c1, c3, c5, c7
+        # Closures over local constants: the law calls these ~30 times per control step, and
+        # attribute look-ups would double their cost.
+        d3c3, d3c5, d3c7 = 6.0 * c3, 60.0 * c5, 210.0 * c7
+        d2c3, d2c5, d2c7 = 6.0 * c3, 20.0 * c5, 42.0 * c7
+        d1c3, d1c5, d1c7 = 3.0 * c3, 5.0 * c5, 7.0 * c7
+        q1, q2, q3 = q, q * (q - 1.0), q * (q - 1.0) * (q - 2.0)
+        e1, e2, e3 = q - 1.0, q - 2.0, q - 3.0
 
-    def value(self, z: float) -> float:
-        if z >= self.phi:
-            return z**self.q
-        if z <= -self.phi:
-            return -((-z) ** self.q)
-        z2 = z * z
-        return z * (self.c1 + z2 * (self.c3 + z2 * (self.c5 + z2 * self.c7)))
+        def value(z: float) -> float:
+            if -phi < z < phi:
+                z2 = z * z
+                return z * (c1 + z2 * (c3 + z2 * (c5 + z2 * c7)))
+            return z**q if z > 0.0 else -((-z) ** q)
 
-    def d1(self, z: float) -> float:
-        a = abs(z)
-        if a >= self.phi:
-            return self.q * a ** (self.q - 1.0)
-        z2 = z * z
-        return self.c1 + z2 * (3.0 * self.c3 + z2 * (5.0 * self.c5 + z2 * 7.0 * self.c7))
+        def d1(z: float) -> float:
+            if -phi < z < phi:
+                z2 = z * z
+                return c1 + z2 * (d1c3 + z2 * (d1c5 + z2 * d1c7))
+            return q1 * abs(z) ** e1
 
-    def d2(self, z: float) -> float:
-        a = abs(z)
-        if a >= self.phi:
-            s = self.q * (self.q - 1.0) * a ** (self.q - 2.0)
-            return s if z > 0 else -s
-        z2 = z * z
-        return z * (6.0 * self.c3 + z2 * (20.0 * self.c5 + z2 * 42.0 * self.c7))
+        def d2(z: float) -> float:
+            if -phi < z < phi:
+                z2 = z * z
+                return z * (d2c3 + z2 * (d2c5 + z2 * d2c7))
+            return q2 * z**e2 if z > 0.0 else -q2 * (-z) ** e2
 
-    def d3(self, z: float) -> float:
-        a = abs(z)
-        if a >= self.phi:
-            return self.q * (self.q - 1.0) * (self.q - 2.0) * a ** (self.q - 3.0)
-        z2 = z * z
-        return 6.0 * self.c3 + z2 * (60.0 * self.c5 + z2 * 210.0 * self.c7)
+        def d3(z: float) -> float:
+            if -phi < z < phi:
+                z2 = z * z
+                return d3c3 + z2 * (d3c5 + z2 * d3c7)
+            return q3 * abs(z) ** e3
+
+        self.value, self.d1, self.d2, self.d3 = value, d1, d2, d3
+        self.functions = (value, d1, d2, d3)

@@ -26,9 +26,11 @@ class PidGains:
         Anti-windup clamp on ∫e (rad·s).
     """
 
-    kp: float = 400.0
-    ki: float = 100.0
-    kd: float = 60.0
+    # The best of a grid search on the 2 rad half-sine (kp 2-300, kd 0-100, ki 0-10): max |z1| 0.73 rad.
+    # No PID damps the 16 rad/s load mode through the soft mesh, so this is the weak baseline.
+    kp: float = 100.0
+    ki: float = 10.0
+    kd: float = 2.0
     integral_limit: float = 1.0
 
     def __post_init__(self) -> None:

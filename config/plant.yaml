@@ -1,0 +1,67 @@
+# Parameters of the ehb_hil `plant` node, ROS 2 params-file layout (--ros-args --params-file).
+# Generated from the schema in ehb_hil/core/params.py by `python -m ehb_hil.core.params --write config`;
+# test/test_params.py fails when this file and the schema differ: edit the schema, then regenerate.
+plant:
+  ros__parameters:
+    # Driven-side (load) moment of inertia J_l (kg·m²); float > 0
+    J_l: 0.52
+    # Drive-side (motor) moment of inertia J_m (kg·m²); float > 0
+    J_m: 0.21
+    # Driven-side viscous friction coefficient C_l (N·m·s/rad); float > 0
+    C_l: 0.124
+    # Drive-side viscous friction coefficient C_m (N·m·s/rad); float > 0
+    C_m: 0.11
+    # Gear-mesh (dead-zone contact) stiffness k_d (N·m/rad); float > 0
+    k_d: 0.33
+    # Left break point β_l of the backlash dead zone (rad); float > 0
+    beta_l: 0.062
+    # Right break point β_r of the backlash dead zone (rad); float > 0
+    beta_r: 0.051
+    # Transmission ratio i, motor rad per load rad; float > 0
+    gear_ratio: 20.0
+    # RK4 sub-step rate of the plant integration (Hz); float > 0
+    integration_rate: 10000.0
+    # Sensor sampling and lockstep rate, = controller.control_rate, <= integration_rate (Hz); float > 0
+    sample_rate: 1000.0
+    # Symmetric motor torque limit |u| <= torque_limit, 0 = no limit (N·m); float >= 0
+    torque_limit: 0.0
+    # External disturbance torques τ_l, τ_m (DESIGN §5)
+    disturbance:
+      # External disturbance torque model; one of 'none', 'sinusoidal', 'proportional'
+      kind: none
+      # Load-side torque amplitude of the sinusoidal disturbance (N·m); float
+      load_amplitude: 0.1
+      # Motor-side torque amplitude of the sinusoidal disturbance (N·m); float
+      motor_amplitude: 0.05
+      # Angular frequency ω of the sinusoidal disturbance (rad/s); float > 0
+      frequency: 2.0
+      # Load-angle gain k_p of the proportional disturbance τ_l = −k_p·x1 − k_v·x2 (N·m/rad); float >= 0
+      load_position_gain: 0.5
+      # Load-velocity gain k_v of the proportional disturbance (N·m·s/rad); float >= 0
+      load_velocity_gain: 0.1
+      # Motor-velocity gain k_m of the proportional disturbance τ_m = −k_m·x4 (N·m·s/rad); float >= 0
+      motor_velocity_gain: 0.04
+    # Motor Hall sensors (drive-side angle x3)
+    hall:
+      # Motor pole pairs p; the Hall sector width is 2π/(6p) rad; int >= 1
+      pole_pairs: 4
+      # Motor angle where Hall sector 0 starts (rad); float
+      offset: 0.0
+    # PWM push-rod displacement sensor (driven-side angle x1 through the ball screw)
+    push_rod:
+      # Ball-screw lead, push-rod travel per driven-gear revolution (m); float > 0
+      lead: 0.005
+      # Push-rod travel covered by PWM duty 0..1 (m); float > 0
+      span: 0.01
+      # Push-rod displacement at PWM duty 0 (m); float
+      range_min: -0.001
+      # Resolution of the PWM duty decoder, in bits; int in [1, 32]
+      bits: 12
+      # Standard deviation of the push-rod displacement noise (m); float >= 0
+      noise_std: 2.0e-06
+      # Whole PWM periods between capture and use of a push-rod value; int >= 0
+      delay_periods: 1
+      # PWM frequency of the push-rod sensor, divides plant.sample_rate (Hz); float > 0
+      pwm_frequency: 1000.0
+      # Seed of the push-rod noise generator (reproducible runs); int >= 0
+      seed: 0

@@ -1,0 +1,225 @@
+"""``ehb-hil``: the umbrella command of the rig emulator.
+
+Each subcommand is also a ``ros2 run ehb_hil <name>`` executable on a ROS 2 machine (see setup.py's
+``ROS_EXECUTABLES``); ``pip install .`` puts only ``ehb-hil`` on PATH, so no generic name such as
+``simulate`` or ``controller`` shadows another tool.
+
+User errors (bad parameters, unreadable files) end with one line on stderr and exit status 2; a
+traceback means a bug.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Callable, Sequence
+
+import yaml
+
+from ehb_hil.core.params import SCHEMA, ParamError, check_consistency, dump_yaml, load_yaml, merge, validate
+
+__all__ = ["main", "simulate_main", "bench_main", "load_rig_config"]
+
+EXIT_USAGE = 2
+
+
+class UserError(Exception):
+    """A problem with the user's input; reported as one line, exit status 2."""
+
+
+def load_rig_config(config_files: Sequence[str] = (), overrides: Sequence[str] = (),
+                    extra: dict[str, dict] | None = None) -> dict[str, dict]:
+    """The full, validated parameter set: defaults < files (in order) < ``node.name=value`` < extra.
+
+    Parameters
+    ----------
+    config_files : sequence of str
+        ROS 2 params files (``node: {ros__parameters: {...}}``).
+    overrides : sequence of str
+        ``node.name=value`` strings (value parsed as a YAML scalar), as ``--set`` gives them.
+    extra : dict, optional
+        Further overrides by node (from dedicated command-line flags).
+    """
+    layers = [load_yaml(path) for path in config_files]
+    layer: dict[str, dict] = {}
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        node, dot, name = key.strip().partition(".")
+        if not sep or not dot or not name:
+            raise UserError(f"--set {item!r}: expected NODE.PARAMETER=VALUE, e.g. controller.beta=0.6")
+        if node not in SCHEMA:
+            raise UserError(f"--set {item!r}: unknown node {node!r}; valid: {', '.join(SCHEMA)}")
+        try:
+            value = yaml.safe_load(text) if text.strip() else text
+        except yaml.YAMLError:
+            value = text
+        layer.setdefault(node, {})[name] = validate(node, name, value)
+    layers.append(layer)
+    if extra:
+        layers.append({node: {name: validate(node, name, value) for name, value in values.items()}
+                       for node, values in extra.items()})
+    config = merge(*layers)
+    check_consistency(config)
+    return config
+
+
+# --------------------------------------------------------------------------- simulate
+def _simulate_parser(prog: str = "ehb-hil simulate") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description="Run the closed loop offline (one process, fixed "
+                                "rates) and print the metrics for the true and the measured driven-gear angle.")
+    p.add_argument("--profile", choices=SCHEMA["reference"]["profile"].choices,
+                   help="reference profile (reference.profile)")
+    p.add_argument("--amplitude", type=float, help="profile amplitude in rad (reference.amplitude)")
+    p.add_argument("--controller", choices=SCHEMA["controller"]["controller_type"].choices,
+                   help="control law (controller.controller_type)")
+    p.add_argument("--beta", type=float, help="finite-time power β (controller.beta)")
+    p.add_argument("--disturbance", choices=SCHEMA["plant"]["disturbance.kind"].choices,
+                   help="disturbance model (plant.disturbance.kind)")
+    p.add_argument("--config", action="append", default=[], metavar="FILE",
+                   help="ROS 2 params file overriding any subset of the defaults (repeatable)")
+    p.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
+                   help="override one parameter, e.g. --set plant.torque_limit=500 (repeatable)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    return p
+
+
+def _flag_overrides(args: argparse.Namespace) -> dict[str, dict]:
+    flags = {("reference", "profile"): args.profile, ("reference", "amplitude"): args.amplitude,
+             ("controller", "controller_type"): args.controller, ("controller", "beta"): args.beta,
+             ("plant", "disturbance.kind"): args.disturbance}
+    extra: dict[str, dict] = {}
+    for (node, name), value in flags.items():
+        if value is not None:
+            extra.setdefault(node, {})[name] = value
+    return extra
+
+
+def simulate(args: argparse.Namespace) -> int:
+    from ehb_hil.core.build import build_rig
+    from ehb_hil.core.offline import run_closed_loop
+
+    config = load_rig_config(args.config, args.set, _flag_overrides(args))
+    try:
+        rig = build_rig(config)
+    except ValueError as exc:  # a combination the schema cannot see, caught by a core constructor
+        raise UserError(f"invalid configuration: {exc}") from None
+    start = time.perf_counter()
+    record = run_closed_loop(rig)
+    wall = time.perf_counter() - start
+    metrics = record.metrics()
+    ref, ctrl = config["reference"], config["controller"]
+    steps = len(record.t)
+    result = {
+        "profile": ref["profile"], "amplitude": ref["amplitude"], "slope": ref["slope"], "final": ref["final"],
+        "controller": ctrl["controller_type"],
+        "beta": ctrl["beta"], "disturbance": config["plant"]["disturbance.kind"],
+        "metrics": metrics,
+        "timing": {"steps": steps, "simulated_s": steps / ctrl["control_rate"], "wall_s": wall,
+                   "us_per_step": wall / steps * 1e6},
+    }
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(_format_result(result))
+    return 1 if metrics["true"]["diverged"] else 0
+
+
+def _format_result(result: dict) -> str:
+    timing = result["timing"]
+    shape = (f"slope {result['slope']:g} rad/s to {result['final']:g} rad" if result["profile"] == "ramp"
+             else f"A={result['amplitude']:g} rad")
+    lines = [f"{result['profile']} {shape}, {result['controller']} (β={result['beta']:g}), "
+             f"disturbance {result['disturbance']}: {timing['steps']} steps, {timing['simulated_s']:.3f} s "
+             f"simulated in {timing['wall_s']:.2f} s ({timing['us_per_step']:.0f} µs/step)",
+             f"  {'metric':<22}{'true':>12}{'measured':>12}"]
+    true, measured = result["metrics"]["true"], result["metrics"]["measured"]
+    for name in true:
+        lines.append(f"  {name:<22}{_fmt(true[name]):>12}{_fmt(measured[name]):>12}")
+    return "\n".join(lines)
+
+
+def _fmt(value) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    return f"{value:.4g}"
+
+
+# --------------------------------------------------------------------------- bench, config
+def _bench_parser(prog: str = "ehb-hil bench") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description="Print speed figures (never asserted by tests).")
+    p.add_argument("--offline", action="store_true", help="µs per 1 kHz control step of the offline runner "
+                   "for each controller, with a breakdown (the default and, for now, the only benchmark)")
+    p.add_argument("--repeat", type=int, default=3, help="runs per figure; the best is reported (default 3)")
+    return p
+
+
+def bench(args: argparse.Namespace) -> int:
+    from ehb_hil.bench import offline_benchmark
+
+    if args.repeat < 1:
+        raise UserError(f"--repeat must be ≥ 1, got {args.repeat}")
+    offline_benchmark(repeat=args.repeat)
+    return 0
+
+
+def _config_parser(prog: str = "ehb-hil config") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description="Print the default parameters of a node as a "
+                                "ROS 2 params file (the content of config/<node>.yaml).")
+    p.add_argument("node", choices=tuple(SCHEMA))
+    return p
+
+
+def show_config(args: argparse.Namespace) -> int:
+    sys.stdout.write(dump_yaml(args.node))
+    return 0
+
+
+COMMANDS: dict[str, tuple[Callable[[str], argparse.ArgumentParser], Callable[[argparse.Namespace], int]]] = {
+    "simulate": (_simulate_parser, simulate),
+    "bench": (_bench_parser, bench),
+    "config": (_config_parser, show_config),
+}
+
+
+def _run(name: str, argv: Sequence[str] | None, prog: str) -> int:
+    make_parser, command = COMMANDS[name]
+    args = make_parser(prog).parse_args(argv)
+    try:
+        return command(args)
+    except (UserError, ParamError) as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in COMMANDS:
+        return _run(argv[0], argv[1:], f"ehb-hil {argv[0]}")
+    usage = ("usage: ehb-hil {" + ",".join(COMMANDS) + "} ...\n\n" + __doc__.strip().splitlines()[0]
+             + "\n\ncommands:\n" + "\n".join(f"  {n:<10}{COMMANDS[n][0]('').description.split('.')[0]}"
+                                              for n in COMMANDS))
+    if argv and argv[0] in ("-h", "--help"):
+        print(usage)
+        return 0
+    print(usage, file=sys.stderr)
+    if argv:
+        print(f"ehb-hil: error: unknown command {argv[0]!r}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+def simulate_main() -> int:
+    """``ros2 run ehb_hil simulate``."""
+    return _run("simulate", None, "simulate")
+
+
+def bench_main() -> int:
+    """``ros2 run ehb_hil bench``."""
+    return _run("bench", None, "bench")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
