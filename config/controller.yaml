@@ -125,3 +125,9 @@ controller:
       kd: 2.0
       # Anti-windup bound on the integrated load-angle error (rad·s); float > 0
       integral_limit: 1.0
+    # lockstep: the plant owns /clock and waits for each command; realtime: wall clock; one of 'lockstep', 'realtime'
+    clock_mode: lockstep
+    # A sensor sample older than this makes the controller command zero torque (s); float > 0
+    sensor_timeout: 0.005
+    # Period of the timing summary on /diagnostics (s); float > 0
+    diagnostics_period: 1.0

@@ -65,3 +65,16 @@ plant:
       pwm_frequency: 1000.0
       # Seed of the push-rod noise generator (reproducible runs); int >= 0
       seed: 0
+    # lockstep: the plant owns /clock and waits for each command; realtime: wall clock; one of 'lockstep', 'realtime'
+    clock_mode: lockstep
+    # Simulated time after which the plant stops stepping, 0 = never (s); float >= 0
+    run_duration: 0.0
+    # Realtime: zero torque once the latest command is older than this (s); float > 0
+    command_timeout: 0.005
+    # Lockstep: wall time after which an unanswered sample is published again (s); float > 0
+    lockstep_resend_period: 0.05
+    fault:
+      # Run time from which no push-rod message is published, < 0 = never (s); float
+      push_rod_dropout_start: -1.0
+      # Run time at which push-rod messages resume, < 0 = never (s); float
+      push_rod_dropout_end: -1.0

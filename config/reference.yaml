@@ -21,3 +21,7 @@ reference:
     lead_in: 0.25
     # Profile length after the lead-in (s); float > 0
     duration: 9.42477796076938
+    # lockstep: the plant owns /clock and waits for each command; realtime: wall clock; one of 'lockstep', 'realtime'
+    clock_mode: lockstep
+    # Realtime: rate at which reference samples are published (Hz); float > 0
+    publish_rate: 1000.0

@@ -389,6 +389,12 @@ FTAC_ESTIMATES: tuple[str, ...] = tuple(FTAC_GAMMA_DEFAULTS)
 _DISTURBANCE_KINDS = ("none", "sinusoidal", "proportional")
 _CONTROLLER_TYPES = ("ftac", "adaptive", "pid")
 _PROFILES = ("half_sine", "ramp", "raised_cosine", "step")
+_CLOCK_MODES = ("lockstep", "realtime")
+
+
+def _clock_mode() -> ParamSpec:
+    return _choice("clock_mode", "lockstep", _CLOCK_MODES,
+                   "lockstep: the plant owns /clock and waits for each command; realtime: wall clock")
 
 _PLANT_SPECS: list[ParamSpec] = [
     *_physical_specs("", _PLANT_CONSTANTS, nominal=False),
@@ -422,6 +428,16 @@ _PLANT_SPECS: list[ParamSpec] = [
     _positive("push_rod.pwm_frequency", 1000.0,
               "PWM frequency of the push-rod sensor, divides plant.sample_rate (Hz)", "Hz"),
     _non_negative("push_rod.seed", 0, "Seed of the push-rod noise generator (reproducible runs)"),
+    _clock_mode(),
+    _non_negative("run_duration", 0.0, "Simulated time after which the plant stops stepping, 0 = never (s)", "s"),
+    _positive("command_timeout", 0.005, "Realtime: zero torque once the latest command is older than this (s)",
+              "s"),
+    _positive("lockstep_resend_period", 0.05,
+              "Lockstep: wall time after which an unanswered sample is published again (s)", "s"),
+    _finite("fault.push_rod_dropout_start", -1.0,
+            "Run time from which no push-rod message is published, < 0 = never (s)", "s"),
+    _finite("fault.push_rod_dropout_end", -1.0,
+            "Run time at which push-rod messages resume, < 0 = never (s)", "s"),
 ]
 
 _CONTROLLER_SPECS: list[ParamSpec] = [
@@ -468,6 +484,10 @@ _CONTROLLER_SPECS: list[ParamSpec] = [
     _non_negative("pid.ki", 10.0, "PID integral gain on the load-angle error (N·m/(rad·s))", "N·m/(rad·s)"),
     _non_negative("pid.kd", 2.0, "PID derivative gain on the load-angle error (N·m·s/rad)", "N·m·s/rad"),
     _positive("pid.integral_limit", 1.0, "Anti-windup bound on the integrated load-angle error (rad·s)", "rad·s"),
+    _clock_mode(),
+    _positive("sensor_timeout", 0.005,
+              "A sensor sample older than this makes the controller command zero torque (s)", "s"),
+    _positive("diagnostics_period", 1.0, "Period of the timing summary on /diagnostics (s)", "s"),
 ]
 
 _REFERENCE_SPECS: list[ParamSpec] = [
@@ -481,6 +501,8 @@ _REFERENCE_SPECS: list[ParamSpec] = [
                   "s"),
     _non_negative("lead_in", 0.25, "Time at rest before the profile starts, >= 6·smoothing_sigma (s)", "s"),
     _positive("duration", 3.0 * math.pi, "Profile length after the lead-in (s)", "s"),
+    _clock_mode(),
+    _positive("publish_rate", 1000.0, "Realtime: rate at which reference samples are published (Hz)", "Hz"),
 ]
 
 
@@ -910,6 +932,10 @@ def check_consistency(config: Mapping[str, Mapping[str, object]]) -> None:
         raise ParamError(
             f"plant.sample_rate / plant.push_rod.pwm_frequency = {samples_per_period:.9g} must be a "
             "whole number >= 1 (a push-rod value is captured on a sample)")
+    modes = {node: full[node]["clock_mode"] for node in ("plant", "controller", "reference")}
+    if len(set(modes.values())) > 1:
+        raise ParamError("plant.clock_mode, controller.clock_mode and reference.clock_mode must agree, got "
+                         + ", ".join(f"{node} {mode!r}" for node, mode in modes.items()))
 
 
 # --------------------------------------------------------------------------------------------------

@@ -1,0 +1,205 @@
+"""What every ehb_hil node shares: topic names, QoS, message builders, parameters, the main loop.
+
+Topics carry SI units (REP 103) and every message is stamped with its sample time. Every float array
+of a published message is filled (NaN where a value is not measured): rclpy serialises an empty
+float64 sequence with 4 junk bytes that strict bag readers reject (DESIGN §1).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from ehb_hil.core.params import SCHEMA, ParamError, validate
+
+__all__ = [
+    "TOPIC_REFERENCE", "TOPIC_HALL", "TOPIC_PUSH_ROD", "TOPIC_COMMAND", "TOPIC_TRUTH", "TOPIC_CONTROLLER_STATE",
+    "TOPIC_DIAGNOSTICS", "TOPIC_CLOCK", "RIG_QOS", "NAN",
+    "stamp_from_ns", "stamp_to_ns", "ns_from_seconds", "joint_state", "diagnostic_status",
+    "declare_schema_parameters", "run_node", "StartupError",
+]
+
+TOPIC_REFERENCE = "/ehb/reference"
+TOPIC_HALL = "/ehb/sensors/hall"
+TOPIC_PUSH_ROD = "/ehb/sensors/push_rod"
+TOPIC_COMMAND = "/ehb/command"
+TOPIC_TRUTH = "/ehb/truth"
+TOPIC_CONTROLLER_STATE = "/ehb/controller/state"
+TOPIC_DIAGNOSTICS = "/diagnostics"
+TOPIC_CLOCK = "/clock"
+
+# Reliable and deep enough that lockstep never loses a sample to a slow subscriber's first callback.
+RIG_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+NAN = float("nan")
+
+EXIT_BAD_PARAMETER = 2
+
+
+class StartupError(Exception):
+    """A node cannot start (bad parameter or configuration); reported as one line, exit status 2."""
+
+
+# --------------------------------------------------------------------------- time and messages
+def ns_from_seconds(t: float) -> int:
+    """Simulated time t (s) as integer nanoseconds, rounded (t = k·dt must map to one stamp)."""
+    return int(round(t * 1e9))
+
+
+def stamp_from_ns(ns: int) -> Time:
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def joint_state(stamp: Time, names: Sequence[str], position: Sequence[float],
+                velocity: Sequence[float] | None = None, effort: Sequence[float] | None = None) -> JointState:
+    """A JointState with all three arrays filled (NaN where not given)."""
+    n = len(names)
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.name = list(names)
+    msg.position = [float(v) for v in position]
+    msg.velocity = [float(v) for v in velocity] if velocity is not None else [NAN] * n
+    msg.effort = [float(v) for v in effort] if effort is not None else [NAN] * n
+    return msg
+
+
+_LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN, "ERROR": DiagnosticStatus.ERROR,
+           "STALE": DiagnosticStatus.STALE}
+
+
+def diagnostic_status(name: str, level: str, message: str, values: Mapping[str, Any],
+                      hardware_id: str = "ehb_hil") -> DiagnosticStatus:
+    """One node's health: level OK/WARN/ERROR/STALE, a message, and key/value figures."""
+    status = DiagnosticStatus()
+    status.level = _LEVELS[level]
+    status.name = name
+    status.message = message
+    status.hardware_id = hardware_id
+    status.values = [KeyValue(key=k, value=_format_value(v)) for k, v in values.items()]
+    return status
+
+
+def _format_value(value: Any) -> str:
+    if isinstance(value, float):
+        return "nan" if math.isnan(value) else f"{value:.6g}"
+    return str(value)
+
+
+# --------------------------------------------------------------------------- parameters
+def declare_schema_parameters(node: Node, schema_node: str, *, settable: Iterable[str] = (),
+                              on_change: Callable[[str, Any], None] | None = None) -> dict[str, Any]:
+    """Declare every parameter of ``SCHEMA[schema_node]`` on ``node`` and validate it on set.
+
+    Values from ``--params-file`` and ``-p`` are validated (and converted, e.g. an int given for a
+    float) by the same schema the offline runner uses; a bad one raises :class:`StartupError` with
+    the schema's one-line message. After start-up only the names in ``settable`` may change; each
+    accepted change is passed to ``on_change(name, value)``.
+
+    Returns
+    -------
+    dict
+        name -> validated value.
+    """
+    specs = SCHEMA[schema_node]
+    settable = frozenset(settable)
+    values: dict[str, Any] = {}
+    state = {"started": False}
+
+    def check(params: list[Parameter]) -> SetParametersResult:
+        for p in params:
+            if p.name not in specs:
+                continue  # rclpy's own (use_sim_time, ...)
+            if state["started"] and p.name not in settable:
+                return SetParametersResult(successful=False,
+                                           reason=f"{schema_node}.{p.name} cannot change while the node runs")
+            try:
+                validate(schema_node, p.name, p.value)
+            except ParamError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def apply(params: list[Parameter]) -> None:
+        for p in params:
+            if p.name in specs:
+                values[p.name] = validate(schema_node, p.name, p.value)
+                if state["started"] and on_change is not None:
+                    on_change(p.name, values[p.name])
+
+    node.add_on_set_parameters_callback(check)
+    node.add_post_set_parameters_callback(apply)
+    for name, spec in specs.items():
+        descriptor = ParameterDescriptor(
+            name=name, description=spec.description, additional_constraints=spec.constraint,
+            # The schema converts and checks types itself (an int for a float is fine, as offline).
+            dynamic_typing=True)
+        try:
+            value = node.declare_parameter(name, spec.default, descriptor).value
+        except InvalidParameterValueException as exc:
+            raise StartupError(_reason(exc, name)) from None
+        except (InvalidParameterTypeException, ParameterException) as exc:
+            raise StartupError(f"{schema_node}.{name}: {exc}") from None
+        try:
+            values[name] = validate(schema_node, name, value)
+        except ParamError as exc:
+            raise StartupError(str(exc)) from None
+    state["started"] = True
+    return values
+
+
+def _reason(exc: InvalidParameterValueException, name: str) -> str:
+    """The schema's message out of rclpy's wrapping ("... Reason: <ours>: <name>")."""
+    text = str(exc)
+    marker = "Reason: "
+    if marker in text:
+        text = text[text.index(marker) + len(marker):]
+    return text.removesuffix(f": {name}")
+
+
+# --------------------------------------------------------------------------- main
+def run_node(factory: Callable[[], Node], args: Sequence[str] | None, prog: str) -> int:
+    """Create the node, spin it on an EventsExecutor until SIGINT/SIGTERM, then shut down.
+
+    The Jazzy idiom: the default context turns SIGINT and SIGTERM into a shutdown, which ends the
+    spin; the node's ``close()`` (if any) then logs its final summary. A :class:`StartupError` or
+    :class:`ParamError` ends with one line on stderr and exit status 2.
+    """
+    from rclpy.experimental import EventsExecutor
+
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = factory()
+        except (StartupError, ParamError) as exc:
+            print(f"{prog}: error: {exc}", file=sys.stderr)
+            return EXIT_BAD_PARAMETER
+        executor = EventsExecutor()
+        executor.add_node(node)
+        try:
+            executor.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        return 0
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
