@@ -24,6 +24,9 @@ HERE = Path(__file__).resolve().parent
 ROS_EXECUTABLES = {
     "simulate": "ehb_hil.cli:simulate_main",
     "bench": "ehb_hil.cli:bench_main",
+    "plant": "ehb_hil.nodes.plant_node:main",
+    "controller": "ehb_hil.nodes.controller_node:main",
+    "reference": "ehb_hil.nodes.reference_node:main",
 }
 
 # setuptools.build_meta (pip install ., pip install -e ., pip wheel) runs setup.py with the setuptools

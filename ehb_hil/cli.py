@@ -185,6 +185,22 @@ COMMANDS: dict[str, tuple[Callable[[str], argparse.ArgumentParser], Callable[[ar
 }
 
 
+# Node executables: their arguments are ROS arguments (--ros-args -p name:=value --params-file FILE),
+# handed to rclpy untouched. name -> module with main(args=None).
+NODES = {
+    "plant": "ehb_hil.nodes.plant_node",
+    "controller": "ehb_hil.nodes.controller_node",
+    "reference": "ehb_hil.nodes.reference_node",
+}
+
+
+def _run_node(name: str, argv: Sequence[str]) -> int:
+    import importlib
+
+    module = importlib.import_module(NODES[name])
+    return module.main(args=[f"ehb-hil {name}", *argv])
+
+
 def _run(name: str, argv: Sequence[str] | None, prog: str) -> int:
     make_parser, command = COMMANDS[name]
     args = make_parser(prog).parse_args(argv)
@@ -199,9 +215,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in COMMANDS:
         return _run(argv[0], argv[1:], f"ehb-hil {argv[0]}")
-    usage = ("usage: ehb-hil {" + ",".join(COMMANDS) + "} ...\n\n" + __doc__.strip().splitlines()[0]
-             + "\n\ncommands:\n" + "\n".join(f"  {n:<10}{COMMANDS[n][0]('').description.split('.')[0]}"
-                                              for n in COMMANDS))
+    if argv and argv[0] in NODES:
+        return _run_node(argv[0], argv[1:])
+    usage = ("usage: ehb-hil {" + ",".join([*COMMANDS, *NODES]) + "} ...\n\n"
+             + __doc__.strip().splitlines()[0] + "\n\ncommands:\n"
+             + "\n".join(f"  {n:<12}{COMMANDS[n][0]('').description.split('.')[0]}" for n in COMMANDS)
+             + "\n" + "\n".join(f"  {n:<12}the {n} node (ROS 2; arguments: --ros-args ...)" for n in NODES))
     if argv and argv[0] in ("-h", "--help"):
         print(usage)
         return 0
