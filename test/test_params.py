@@ -528,7 +528,8 @@ def test_load_config_names_the_files_when_they_disagree(tmp_path):
     with pytest.raises(ParamError) as excinfo:
         load_config([plant])
     assert_one_line_error(excinfo, f"{plant}: plant.sample_rate = 500 Hz must equal controller.control_rate")
-    controller = write(tmp_path, "controller:\n  ros__parameters: {control_rate: 500}\n", "controller.yaml")
+    controller = write(tmp_path, "controller:\n  ros__parameters: {control_rate: 500}\n"
+                       "reference:\n  ros__parameters: {publish_rate: 500}\n", "controller.yaml")
     assert load_config([plant, controller])["controller"]["control_rate"] == 500.0
 
 
@@ -560,6 +561,10 @@ def test_the_defaults_are_consistent():
                      ["plant.sample_rate / plant.push_rod.pwm_frequency = 2.5"], id="fractional-pwm-ratio"),
         pytest.param({"plant": {"push_rod.pwm_frequency": 2000.0}},
                      ["plant.sample_rate / plant.push_rod.pwm_frequency = 0.5", ">= 1"], id="pwm-faster-than-samples"),
+        pytest.param({"reference": {"publish_rate": 500.0}}, ["reference.publish_rate", "controller.control_rate"],
+                     id="reference-rate-differs"),
+        pytest.param({"controller": {"clock_mode": "realtime"}},
+                     ["plant.clock_mode", "controller 'realtime'", "plant 'lockstep'"], id="clock-modes-differ"),
     ],
 )
 def test_a_cross_parameter_violation_names_both_parameters(overrides, names):
@@ -575,9 +580,11 @@ def test_a_cross_parameter_violation_names_both_parameters(overrides, names):
                      id="raised-cosine-unsmoothed"),
         pytest.param({"reference": {"smoothing_sigma": 0.05, "lead_in": 0.3}}, id="lead-in-exactly-6-sigma"),
         pytest.param({"plant": {"sample_rate": 500.0, "integration_rate": 500.0, "push_rod.pwm_frequency": 250.0},
-                      "controller": {"control_rate": 500}}, id="one-substep-two-samples-per-pwm"),
+                      "controller": {"control_rate": 500}, "reference": {"publish_rate": 500.0}},
+                     id="one-substep-two-samples-per-pwm"),
         pytest.param({"plant": {"sample_rate": 3000.0, "integration_rate": 9000.0, "push_rod.pwm_frequency": 1000.0},
-                      "controller": {"control_rate": 3000.0}}, id="decimal-rates"),
+                      "controller": {"control_rate": 3000.0}, "reference": {"publish_rate": 3000.0}},
+                     id="decimal-rates"),
     ],
 )
 def test_consistent_edge_cases_pass(overrides):

@@ -916,6 +916,11 @@ def check_consistency(config: Mapping[str, Mapping[str, object]]) -> None:
         raise ParamError(
             f"plant.sample_rate = {shown(sample_rate)} Hz must equal controller.control_rate = "
             f"{shown(control_rate)} Hz: plant and controller run in lockstep")
+    publish_rate = reference["publish_rate"]
+    if not math.isclose(publish_rate, control_rate, rel_tol=1e-12):
+        raise ParamError(
+            f"reference.publish_rate = {shown(publish_rate)} Hz must equal controller.control_rate = "
+            f"{shown(control_rate)} Hz: the controller uses one reference sample per cycle")
     integration_rate = plant["integration_rate"]
     substeps = integration_rate / sample_rate
     if substeps < 1.0 - _RATIO_TOLERANCE:
