@@ -184,3 +184,57 @@ def test_wheel_data_files_and_contents(wheel):
         assert archive.read(data + MANIFEST.as_posix()) == (REPO / "package.xml").read_bytes()
     assert f"{PACKAGE}/__init__.py" in names
     assert not any(n.startswith("test/") for n in names), "tests must not be packaged"
+
+
+# ---- (d) the colcon-installed node executable runs the node code ---------------------------------
+
+def test_colcon_installed_controller_rejects_a_bad_parameter_and_stops_on_sigint(colcon_install, tmp_path):
+    """install/ehb_hil/lib/ehb_hil/controller imports and runs the node: exit 2 on beta = 1.5, exit 0 on SIGINT.
+
+    Run as `ros2 run` would, after `source install/setup.bash`; `exec` keeps the node's pid, so the
+    signal reaches the node and not a shell.
+    """
+    import re
+    import signal
+    import time
+
+    from ehb_hil.rig_processes import NodeProcess, reserve_domain_id, ros_environment
+
+    install, _ = colcon_install
+    exe = install / PACKAGE / "lib" / PACKAGE / "controller"
+    assert exe.is_file(), f"{exe} missing"
+    assert os.access(exe, os.X_OK), f"{exe} is not executable"
+    script = 'source "$1/setup.bash"; shift; exec "$@"'
+    # Fast DDS may log machine-level transport problems (a stale shared-memory lock) in its own
+    # format; they are not the node's output.
+    fast_dds_log = re.compile(r"^\S*\s*\d{4}-\d{2}-\d{2} [\d:.]+ \S*\[\S*(RTPS|DDS)_")
+    with reserve_domain_id() as domain:
+        env = ros_environment(domain, tmp_path / "ros_log")
+
+        def start(name: str, *ros_args: str) -> NodeProcess:
+            command = ["bash", "-c", script, "bash", str(install), str(exe), "--ros-args", *ros_args]
+            return NodeProcess(name, command, env, tmp_path).start()
+
+        bad = start("bad", "-p", "beta:=1.5")
+        try:
+            code = bad.wait(timeout=20.0)
+        finally:
+            bad.stop(signal.SIGKILL, 1.0)
+        stderr = bad.stderr_path.read_text()
+        lines = [line for line in stderr.splitlines() if line.strip() and not fast_dds_log.match(line)]
+        assert code == 2, f"exit {code}\n{stderr}"
+        assert len(lines) == 1 and "beta" in lines[0] and "Traceback" not in stderr, stderr
+
+        good = start("good")
+        try:
+            deadline = time.monotonic() + 20.0
+            # Up once it has logged as the node (its start-up line), i.e. the node object exists.
+            while "[controller]" not in good.stderr_path.read_text():
+                assert good.alive, f"controller exited {good.returncode}\n{good.tail()}"
+                assert time.monotonic() < deadline, f"no log line from the controller in 20 s\n{good.tail()}"
+                time.sleep(0.05)
+            code = good.stop(signal.SIGINT, timeout=5.0)
+        finally:
+            good.stop(signal.SIGKILL, 1.0)
+        assert code == 0, f"exit {code} after SIGINT\n{good.tail()}"
+        assert good.stop_seconds <= 2.0, f"{good.stop_seconds:.2f} s to exit after SIGINT"

@@ -173,15 +173,27 @@ def _reason(exc: InvalidParameterValueException, name: str) -> str:
 
 # --------------------------------------------------------------------------- main
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None, prog: str) -> int:
-    """Create the node, spin it on an EventsExecutor until SIGINT/SIGTERM, then shut down.
+    """Create the node, spin it on an EventsExecutor until SIGINT/SIGTERM, then shut down cleanly.
 
-    The Jazzy idiom: the default context turns SIGINT and SIGTERM into a shutdown, which ends the
-    spin; the node's ``close()`` (if any) then logs its final summary. A :class:`StartupError` or
-    :class:`ParamError` ends with one line on stderr and exit status 2.
+    rclpy's own signal handling shuts the context down from its handler thread, after which
+    ``EventsExecutor.spin()`` (rclpy 7.1.6) neither returns nor idles, and a publish in flight
+    raises. So the signals only set a flag here; the executor spins in short slices until it is set,
+    and the node's ``close()`` (final summary) runs while the context is still valid. A
+    :class:`StartupError` or :class:`ParamError` ends with one line on stderr and exit status 2.
     """
-    from rclpy.experimental import EventsExecutor
+    import signal
 
-    rclpy.init(args=args)
+    from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    stop = {"signal": None}
+
+    def request_stop(signum, _frame):
+        stop["signal"] = signum
+
+    previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    context = rclpy.get_default_context()
     node = None
     try:
         try:
@@ -191,10 +203,11 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None, prog: str)
             return EXIT_BAD_PARAMETER
         executor = EventsExecutor()
         executor.add_node(node)
-        try:
-            executor.spin()
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
+        while stop["signal"] is None and context.ok():
+            try:
+                executor.spin_once(timeout_sec=0.1)
+            except (KeyboardInterrupt, ExternalShutdownException):
+                break
         return 0
     finally:
         if node is not None:
@@ -203,3 +216,6 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None, prog: str)
                 close()
             node.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+

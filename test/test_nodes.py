@@ -1,0 +1,492 @@
+"""The rig's nodes as real processes over Fast DDS: lockstep, realtime, watchdog, bad parameters, signals.
+
+Every test runs the nodes (``python -m ehb_hil.cli plant|controller|reference``) in separate processes
+through :class:`ehb_hil.rig_processes.Rig`, on a ROS domain of its own with localhost discovery, and
+watches them from a probe node in this process with its own rclpy Context. Nothing waits on a fixed
+sleep for the graph: every wait is a condition with a timeout (the timeouts are generous because two
+shared cores also start three Python processes per test). The only fixed durations are how long a
+realtime run is observed.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import signal
+import time
+from collections.abc import Callable, Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.experimental import EventsExecutor
+from rclpy.qos import QoSProfile
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from ehb_hil.nodes.common import (
+    RIG_QOS, TOPIC_COMMAND, TOPIC_DIAGNOSTICS, TOPIC_PUSH_ROD, TOPIC_REFERENCE, TOPIC_TRUTH, ns_from_seconds,
+    stamp_to_ns,
+)
+from ehb_hil.rig_processes import (
+    DomainUnavailable, NodeProcess, NodeSpec, Rig, node_command, probe_context, reserve_domain_id, ros_arguments,
+    ros_environment,
+)
+
+# The probe's subscriptions: the rig's QoS with a history deep enough to hold a whole test. Fast DDS
+# fills it from its own threads, so a test process that gets no CPU for a while (two cores, three
+# node processes) loses nothing; with the rig's depth of 100 it would drop samples after 0.1 s.
+PROBE_QOS = QoSProfile(history=RIG_QOS.history, depth=10_000, reliability=RIG_QOS.reliability,
+                       durability=RIG_QOS.durability)
+# Start-up of three Python processes and their discovery on two busy cores (seconds).
+GRAPH_TIMEOUT = 30.0
+SIGNAL_BOUND = 2.0  # the spec: every node exits within 2 s of SIGINT or SIGTERM
+CONTROLLER_STATUS = "ehb_hil/controller"
+
+# The 2 rad half-sine (the defaults) shortened to 2 s after the 0.25 s lead-in.
+LOCKSTEP_RUN = 2.25
+LOCKSTEP_CONFIG: dict[str, dict[str, Any]] = {
+    "plant": {"run_duration": LOCKSTEP_RUN},
+    "reference": {"duration": LOCKSTEP_RUN - 0.25},
+}
+LOCKSTEP_STEPS = 2250  # t_k = k/1000 s < 2.25 s
+
+
+# --------------------------------------------------------------------------- the probe
+class Probe:
+    """A node in the test process collecting messages of some topics, with their receipt time.
+
+    Subscriptions are created in the order of ``topics``. Fast DDS announces a participant's
+    endpoints to each remote participant in creation order on a reliable, ordered built-in channel,
+    so once a message of the *last* topic has arrived from a node, that node knows the earlier
+    subscriptions too and sends them everything from then on: the tests put /diagnostics last and
+    wait for a report of each node before anything they must see from its first message. (Graph
+    queries such as count_publishers do not tell: here a node sometimes delivered its first message
+    to the probe 3-4 s after the graph showed it.)
+
+    Parameters
+    ----------
+    context : rclpy.context.Context
+        From :func:`probe_context` (its own, on the rig's domain).
+    topics : mapping
+        Topic -> (message type, raw). ``raw=True`` keeps the exact wire bytes.
+    """
+
+    def __init__(self, context: Any, topics: Mapping[str, tuple[type, bool]]) -> None:
+        self.node = rclpy.create_node("probe", context=context, start_parameter_services=False,
+                                      enable_rosout=False)
+        self.messages: dict[str, list[tuple[float, Any]]] = {}
+        for topic, (msg_type, raw) in topics.items():
+            box = self.messages.setdefault(topic, [])
+            self.node.create_subscription(msg_type, topic, lambda m, box=box: box.append((time.monotonic(), m)),
+                                          PROBE_QOS, raw=raw)
+        self.executor = EventsExecutor(context=context)
+        self.executor.add_node(self.node)
+
+    def __getitem__(self, topic: str) -> list[Any]:
+        return [m for _, m in self.messages[topic]]
+
+    def spin_until(self, condition: Callable[[], bool], timeout: float, what: str,
+                   rig: Rig | None = None) -> None:
+        """Spin until ``condition()``; fail naming ``what`` (and the nodes' last output) after ``timeout``."""
+        deadline = time.monotonic() + timeout
+        while not condition():
+            now = time.monotonic()
+            if now > deadline:
+                details = "" if rig is None else "\n" + rig.describe()
+                pytest.fail(f"timed out after {timeout:g} s waiting for {what}{details}")
+            if rig is not None:
+                dead = [p for p in rig.processes.values() if not p.alive]
+                if dead:
+                    pytest.fail(f"{dead[0].name} exited ({dead[0].returncode}) while waiting for {what}\n"
+                                + rig.describe())
+            # The condition is checked every 20 ms, not after each message: a condition that scans
+            # what was received would otherwise cost O(n) per message and the probe fall behind.
+            batch_end = now + 0.02
+            while time.monotonic() < batch_end:
+                self.executor.spin_once(timeout_sec=0.01)
+
+    def spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+def status_of(array: DiagnosticArray, name: str) -> DiagnosticStatus | None:
+    return next((s for s in array.status if s.name == name), None)
+
+
+def values_of(status: DiagnosticStatus) -> dict[str, str]:
+    return {kv.key: kv.value for kv in status.values}
+
+
+def reported(probe: Probe, *nodes: str) -> bool:
+    """Whether a /diagnostics report of each of ``nodes`` arrived (see :class:`Probe`)."""
+    names = {f"ehb_hil/{n}" for n in nodes}
+    seen = {s.name for a in probe[TOPIC_DIAGNOSTICS] for s in a.status}
+    return names <= seen
+
+
+def controller_reports(probe: Probe) -> list[tuple[int, DiagnosticStatus]]:
+    """(stamp ns, status) of every 'ehb_hil/controller' status received, in order."""
+    out = []
+    for array in probe[TOPIC_DIAGNOSTICS]:
+        status = status_of(array, CONTROLLER_STATUS)
+        if status is not None:
+            out.append((stamp_to_ns(array.header.stamp), status))
+    return out
+
+
+def realtime_params(**plant: Any) -> dict[str, dict[str, Any]]:
+    return {"plant": {"clock_mode": "realtime", **plant},
+            "controller": {"clock_mode": "realtime", "diagnostics_period": 0.5},
+            "reference": {"clock_mode": "realtime"}}
+
+
+def rig_specs(params: Mapping[str, Mapping[str, Any]], names: tuple[str, ...] = ("plant", "reference",
+                                                                              "controller")) -> list[NodeSpec]:
+    return [NodeSpec(name, parameters=dict(params.get(name, {}))) for name in names]
+
+
+@pytest.fixture
+def domain() -> Iterator[int]:
+    with reserve_domain_id() as domain_id:
+        yield domain_id
+
+
+# --------------------------------------------------------------------------- the orchestration itself
+def test_reserve_domain_id_is_exclusive_until_released(tmp_path: Path) -> None:
+    with reserve_domain_id([3, 4], lock_dir=tmp_path) as first:
+        with reserve_domain_id([3, 4], lock_dir=tmp_path) as second:
+            assert {first, second} == {3, 4}
+            with pytest.raises(DomainUnavailable):
+                with reserve_domain_id([3, 4], lock_dir=tmp_path, timeout=0.1):
+                    pass
+    with reserve_domain_id([first], lock_dir=tmp_path) as again:
+        assert again == first
+    with pytest.raises(ValueError):
+        with reserve_domain_id([0, 102], lock_dir=tmp_path):
+            pass
+
+
+def test_ros_environment_lets_the_child_bootstrap_itself(tmp_path: Path) -> None:
+    base = {"_ROS_WHEELS_BOOTSTRAP_COMPLETE": "1", "ROS_LOCALHOST_ONLY": "1", "PATH": "/usr/bin",
+            "LD_LIBRARY_PATH": ":".join(["/opt/ros/jazzy/lib", "/other/venv/lib/python3.11/site-packages/ros_rcl.libs",
+                                         "/usr/local/lib"])}
+    env = ros_environment(42, tmp_path, base)
+    assert "_ROS_WHEELS_BOOTSTRAP_COMPLETE" not in env and "ROS_LOCALHOST_ONLY" not in env
+    assert env["LD_LIBRARY_PATH"] == "/usr/local/lib"
+    assert env["ROS_DOMAIN_ID"] == "42" and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert env["ROS_LOG_DIR"] == str(tmp_path) and env["RMW_IMPLEMENTATION"] == "rmw_fastrtps_cpp"
+    assert env["PATH"] == "/usr/bin"
+
+
+def test_ros_arguments_keep_types() -> None:
+    args = ros_arguments({"beta": 0.6, "lead": 1e-05, "bits": 12, "on": True, "profile": "ramp", "tag": "12"},
+                         ["a.yaml"])
+    assert args == ["--ros-args", "--params-file", "a.yaml", "-p", "beta:=0.6", "-p", "lead:=1e-05",
+                    "-p", "bits:=12", "-p", "on:=true", "-p", "profile:=ramp", "-p", 'tag:="12"']
+
+
+# --------------------------------------------------------------------------- (a) lockstep
+def run_lockstep(run_dir: Path, domain_id: int) -> tuple[list[bytes], dict[int, float]]:
+    """One lockstep run of the shortened half-sine: the raw /ehb/truth records and x_d by stamp."""
+    with probe_context(domain_id) as context:
+        probe = Probe(context, {TOPIC_TRUTH: (JointState, True), TOPIC_REFERENCE: (JointTrajectory, False),
+                                TOPIC_DIAGNOSTICS: (DiagnosticArray, False)})
+        try:
+            # The controller comes last: the plant starts stepping as soon as a controller is
+            # matched, and the probe must hear /ehb/truth from sample 0 (volatile QoS: no replay).
+            with Rig(rig_specs(LOCKSTEP_CONFIG, ("plant", "reference")), run_dir=run_dir,
+                     domain_id=domain_id) as rig:
+                probe.spin_until(lambda: reported(probe, "plant", "reference"), GRAPH_TIMEOUT,
+                                 "a report of the plant and of the reference", rig)
+                rig.start_node(NodeSpec("controller"))
+                probe.spin_until(lambda: len(probe.messages[TOPIC_TRUTH]) >= LOCKSTEP_STEPS, GRAPH_TIMEOUT + 60,
+                                 f"{LOCKSTEP_STEPS} truth samples", rig)
+                probe.spin_until(lambda: "run complete" in rig["plant"].tail(5), 10.0, "the plant's "
+                                 "'run complete' line", rig)
+                complete = [line for line in rig["plant"].tail(5).splitlines() if "run complete" in line]
+                print(f"\nlockstep: {complete[-1].split(']: ')[-1]}")
+            truth = probe[TOPIC_TRUTH]
+            xd = {stamp_to_ns(msg.header.stamp): msg.points[0].positions[0] for msg in probe[TOPIC_REFERENCE]}
+        finally:
+            probe.close()
+    assert rig.exit_codes == {"plant": 0, "reference": 0, "controller": 0}, rig.describe()
+    return truth, xd
+
+
+def test_lockstep_matches_the_offline_runner_and_repeats_bit_for_bit(tmp_path: Path, domain: int) -> None:
+    from ehb_hil.cli import load_rig_config
+    from ehb_hil.core.build import build_rig
+    from ehb_hil.core.offline import run_closed_loop
+
+    truth_bytes, xd = run_lockstep(tmp_path / "run1", domain)
+    assert len(truth_bytes) == LOCKSTEP_STEPS, "the plant must stop at run_duration"
+    truth = [deserialize_message(b, JointState) for b in truth_bytes]
+    stamps = [stamp_to_ns(m.header.stamp) for m in truth]
+    expected_stamps = [ns_from_seconds(k / 1000.0) for k in range(LOCKSTEP_STEPS)]
+    assert stamps == expected_stamps, "truth k must be stamped t_k = k/sample_rate, each sample once, in order"
+    assert all(list(m.name) == ["driven_gear", "drive_gear"] for m in truth[:1])
+
+    x = np.array([[m.position[0], m.velocity[0], m.position[1], m.velocity[1]] for m in truth])
+    u = np.array([m.effort[1] for m in truth])
+    transmitted = np.array([m.effort[0] for m in truth])
+    missing = [s for s in stamps if s not in xd]
+    assert not missing, f"{len(missing)} truth samples without a reference of the same stamp, e.g. {missing[:3]}"
+    x_d = np.array([xd[s] for s in stamps])
+    tracking = float(np.max(np.abs(x[:, 0] - x_d)))
+    print(f"lockstep: max |x1 - x_d| = {tracking:.4f} rad, peak |u| = {np.max(np.abs(u)):.0f} N·m")
+    assert tracking <= 0.06
+
+    # The strongest check: the same floats as the offline runner (same objects, same call order).
+    record = run_closed_loop(build_rig(load_rig_config(extra=LOCKSTEP_CONFIG)))
+    assert len(record.t) >= LOCKSTEP_STEPS
+    n = LOCKSTEP_STEPS
+    for name, ours, offline in (("x", x, record.x[:n]), ("u applied", u, record.u[:n]),
+                                ("transmitted torque D", transmitted, record.transmitted[:n])):
+        if not np.array_equal(ours, offline):
+            diff = np.abs(ours - offline)
+            first = int(np.argmax(diff.reshape(n, -1).max(axis=1) > 0))
+            pytest.fail(f"{name} differs from the offline runner: max |diff| {diff.max():.3g}, first at "
+                        f"sample {first}")
+
+    # A second run of the same configuration: bit-identical /ehb/truth.
+    second, _ = run_lockstep(tmp_path / "run2", domain)
+    assert len(second) == len(truth_bytes)
+    differing = [k for k, (a, b) in enumerate(zip(truth_bytes, second)) if a != b]
+    assert not differing, f"{len(differing)} truth records differ between two runs, first at sample {differing[0]}"
+
+
+# --------------------------------------------------------------------------- (b) realtime
+REALTIME_OBSERVED = 3.0  # s of wall time
+
+
+def test_realtime_loop_runs_at_rate_and_reports_timing(tmp_path: Path, domain: int) -> None:
+    with probe_context(domain) as context:
+        probe = Probe(context, {TOPIC_TRUTH: (JointState, False), TOPIC_DIAGNOSTICS: (DiagnosticArray, False)})
+        try:
+            with Rig(rig_specs(realtime_params()), run_dir=tmp_path, domain_id=domain) as rig:
+                def controlling() -> bool:
+                    return any(s.level == DiagnosticStatus.OK and int(values_of(s).get("cycles", 0)) > 0
+                               for _, s in controller_reports(probe))
+                probe.spin_until(lambda: controlling() and reported(probe, "plant"), GRAPH_TIMEOUT,
+                                 "a controller report 'OK, controlling' and a plant report", rig)
+                first = len(controller_reports(probe))
+                truth_before = len(probe.messages[TOPIC_TRUTH])
+                probe.spin_for(REALTIME_OBSERVED)
+                probe.spin_until(lambda: len(controller_reports(probe)) > first + 1, 5.0,
+                                 "a controller report after the observed window", rig)
+        finally:
+            probe.close()
+    assert not rig.hung, rig.describe()
+    reports = controller_reports(probe)
+    (t0, s0), (t1, s1) = reports[first - 1], reports[-1]
+    v0, v1 = values_of(s0), values_of(s1)
+    cycles = int(v1["cycles"]) - int(v0["cycles"])
+    expected = (t1 - t0) * 1e-9 * 1000.0
+    keys = ("period_error_us_median", "period_error_us_p99", "latency_ms_median", "latency_ms_p99",
+            "latency_ms_max", "compute_us_median", "compute_us_p99", "overruns")
+    print(f"\nrealtime: {cycles} cycles in {(t1 - t0) * 1e-9:.2f} s ({cycles / expected:.1%} of 1 kHz); "
+          + ", ".join(f"{k} {v1.get(k)}" for k in keys))
+    missing = [k for k in keys if k not in v1]
+    assert not missing, f"controller diagnostics lack {missing}: {v1}"
+    assert all(math.isfinite(float(v1[k])) for k in keys), v1
+    assert cycles >= 0.8 * expected, f"{cycles} controller cycles where {expected:.0f} were expected"
+    x1 = np.array([m.position[0] for m in probe[TOPIC_TRUTH]])
+    assert len(x1) - truth_before > 0.8 * REALTIME_OBSERVED * 1000, "the plant did not run at 1 kHz"
+    assert np.all(np.isfinite(x1)) and np.max(np.abs(x1)) < 10.0, "the realtime loop diverged"
+
+
+# --------------------------------------------------------------------------- (c) watchdog
+DROPOUT = (1.0, 2.0)  # plant run time (s)
+PLANT_STATUS = "ehb_hil/plant"
+
+
+def set_plant_parameters(probe: Probe, values: Mapping[str, float], rig: Rig) -> None:
+    """Set plant parameters at run time through its parameter service (what ``ros2 param set`` does)."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    client = probe.node.create_client(SetParameters, "/plant/set_parameters")
+    try:
+        probe.spin_until(client.service_is_ready, GRAPH_TIMEOUT, "the plant's parameter service", rig)
+        request = SetParameters.Request(parameters=[
+            Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value))
+            for name, value in values.items()])
+        future = client.call_async(request)
+        probe.spin_until(future.done, 10.0, "the plant's answer to set_parameters", rig)
+        results = future.result().results
+        assert all(r.successful for r in results), [r.reason for r in results]
+    finally:
+        probe.node.destroy_client(client)
+
+
+def plant_run_time(probe: Probe) -> float:
+    """The plant's run time now (s), from its latest report: sim_time then, plus the wall time since."""
+    stamp, status = next((stamp_to_ns(a.header.stamp), s) for a in reversed(probe[TOPIC_DIAGNOSTICS])
+                         if (s := status_of(a, PLANT_STATUS)) is not None)
+    now = probe.node.get_clock().now().nanoseconds
+    return float(values_of(status)["sim_time"]) + (now - stamp) * 1e-9
+
+
+def test_push_rod_dropout_zeroes_the_command_and_reports_error(tmp_path: Path, domain: int) -> None:
+    params = realtime_params(**{"fault.push_rod_dropout_start": DROPOUT[0],
+                                "fault.push_rod_dropout_end": DROPOUT[1]})
+    with probe_context(domain) as context:
+        # Subscribed before the plant exists: the push-rod stream must be seen from before the gap.
+        probe = Probe(context, {TOPIC_PUSH_ROD: (JointState, False), TOPIC_COMMAND: (JointState, False),
+                                TOPIC_DIAGNOSTICS: (DiagnosticArray, False)})
+        try:
+            with Rig(rig_specs(params), run_dir=tmp_path, domain_id=domain) as rig:
+                rods = probe.messages[TOPIC_PUSH_ROD]
+
+                def gap() -> tuple[int, int] | None:
+                    """(last stamp before, first stamp after) the longest push-rod gap > 0.5 s."""
+                    stamps = [stamp_to_ns(m.header.stamp) for _, m in rods]
+                    if len(stamps) < 2:
+                        return None
+                    steps = np.diff(stamps)
+                    i = int(np.argmax(steps))
+                    return (stamps[i], stamps[i + 1]) if steps[i] > 500_000_000 else None
+
+                def controlled_before_gap() -> bool:
+                    found = gap()
+                    return found is not None and any(
+                        t < found[0] and s.level == DiagnosticStatus.OK and int(values_of(s).get("cycles", 0)) > 0
+                        for t, s in controller_reports(probe))
+
+                def plant_sim_time() -> float:
+                    reports = [s for a in probe[TOPIC_DIAGNOSTICS] if (s := status_of(a, PLANT_STATUS))]
+                    return float(values_of(reports[-1])["sim_time"]) if reports else 0.0
+
+                probe.spin_until(lambda: gap() is not None or plant_sim_time() > DROPOUT[1] + 0.5, GRAPH_TIMEOUT,
+                                 "the dropout of the -p window", rig)
+                if not controlled_before_gap():
+                    # Discovery took more than the second before the dropout (Fast DDS sometimes needs
+                    # its 3 s announcement period to see a late participant): the -p window is
+                    # spent, so run the same fault again through the run-time parameters.
+                    probe.spin_until(lambda: plant_sim_time() > DROPOUT[1], 5.0, "the end of the -p window", rig)
+                    # The plant itself did drop the -p window: 1 s of samples at 1 kHz.
+                    last = [s for a in probe[TOPIC_DIAGNOSTICS] if (s := status_of(a, PLANT_STATUS))][-1]
+                    dropped = int(values_of(last)["push_rod_dropped"])
+                    assert 990 <= dropped <= 1010, f"the plant dropped {dropped} push-rod messages in the -p window"
+                    probe.spin_until(lambda: any(s.level == DiagnosticStatus.OK and int(values_of(s)["cycles"]) > 0
+                                                 for _, s in controller_reports(probe)),
+                                     GRAPH_TIMEOUT, "a controller report 'OK, controlling'", rig)
+                    start = plant_run_time(probe) + 0.5
+                    rods.clear()
+                    set_plant_parameters(probe, {"fault.push_rod_dropout_start": start,
+                                                 "fault.push_rod_dropout_end": start + DROPOUT[1] - DROPOUT[0]},
+                                         rig)
+                    print(f"\nwatchdog: start-up too slow for the -p window, dropout set at run time to "
+                          f"{start:.2f} s")
+                probe.spin_until(lambda: gap() is not None, 10.0, "the push-rod dropout and its end", rig)
+                end = gap()[1]
+
+                def recovered() -> bool:
+                    return (any(t > end and s.level == DiagnosticStatus.OK for t, s in controller_reports(probe))
+                            and any(stamp_to_ns(m.header.stamp) > end and m.effort[0] != 0.0
+                                    for m in probe[TOPIC_COMMAND][-100:]))
+                probe.spin_until(recovered, 5.0, "a non-zero command and a controller report OK after the dropout",
+                                 rig)
+        finally:
+            probe.close()
+    assert not rig.hung, rig.describe()
+    before, after = gap()
+    # 1 s of plant run time; wall time (the stamps) may be longer: after a stall the plant steps at
+    # most 10 periods per tick.
+    assert 0.95e9 < after - before < 1.5e9, f"push-rod gap of {(after - before) * 1e-9:.3f} s, expected 1 s"
+    period, timeout = 1_000_000, 5_000_000
+    reports = controller_reports(probe)
+    assert any(t < before and s.level == DiagnosticStatus.OK and int(values_of(s)["cycles"]) > 0
+               for t, s in reports), "the loop was not controlling before the dropout"
+    # Measured on the stamps: the last push rod came at `before`, so the dropout started one period
+    # later; the command carries the stamp of the Hall sample it was computed from.
+    window = (before + period + timeout + 2 * period, after)
+    commands = [(stamp_to_ns(m.header.stamp), m.effort[0]) for m in probe[TOPIC_COMMAND]]
+    inside = [u for s, u in commands if window[0] <= s < window[1]]
+    assert len(inside) > 0.8 * (window[1] - window[0]) / period, f"only {len(inside)} commands in the dropout"
+    nonzero = [u for u in inside if u != 0.0]
+    assert not nonzero, f"{len(nonzero)} non-zero commands during the dropout, e.g. {nonzero[:3]}"
+    errors = [s.message for t, s in reports if before <= t <= after and s.level == DiagnosticStatus.ERROR]
+    assert errors, f"no controller ERROR during the dropout: {[(t, s.message) for t, s in reports]}"
+    print(f"\nwatchdog: {(after - before) * 1e-9:.3f} s push-rod gap, {len(inside)} commands of 0 N·m in it; "
+          f"ERROR: {errors[0]!r}")
+    resumed = [u for s, u in commands if s > after and u != 0.0]
+    assert resumed, "no non-zero command after the push rod returned"
+    assert any(t > after and s.level == DiagnosticStatus.OK for t, s in reports)
+
+
+# --------------------------------------------------------------------------- (d) bad parameters
+# Fast DDS logs transport problems of the machine (e.g. a stale shared-memory lock another user's
+# SIGKILLed process left) to stderr in its own format; they are not the node's output.
+FAST_DDS_LOG = re.compile(r"^\S*\s*\d{4}-\d{2}-\d{2} [\d:.]+ \S*\[\S*(RTPS|DDS)_")
+
+
+def test_bad_parameters_exit_with_one_line(tmp_path: Path, domain: int) -> None:
+    bad_file = tmp_path / "bad.yaml"
+    bad_file.write_text("controller:\n  ros__parameters:\n    ftac:\n      s1: -3.0\n")
+    cases = {  # name -> (ROS arguments, the parameter the line must name)
+        "beta": (ros_arguments({"beta": 1.5}), "beta"),
+        "type": (ros_arguments({"controller_type": "lqr"}), "controller_type"),
+        "file": (ros_arguments(params_files=[bad_file]), "ftac.s1"),
+    }
+    env = ros_environment(domain, tmp_path / "ros_log")
+    # All three at once: each start costs a Python + rclpy start-up.
+    processes = {name: NodeProcess(name, node_command("controller") + args, env, tmp_path).start()
+                 for name, (args, _) in cases.items()}
+    start = time.monotonic()
+    try:
+        for name, process in processes.items():
+            code = process.wait(timeout=20.0)
+            assert code is not None, f"controller with a bad {name} parameter still runs after 20 s"
+    finally:
+        for process in processes.values():
+            process.stop(signal.SIGKILL, 1.0)
+    elapsed = time.monotonic() - start
+    print(f"\nbad parameters: all exited within {elapsed:.2f} s")
+    assert elapsed < 10.0, "a bad parameter must stop the node within a few seconds"
+    for name, process in processes.items():
+        stderr = process.stderr_path.read_text()
+        lines = [line for line in stderr.splitlines() if line.strip() and not FAST_DDS_LOG.match(line)]
+        parameter = cases[name][1]
+        assert process.returncode == 2, f"{name}: exit {process.returncode}\n{stderr}"
+        assert "Traceback" not in stderr, stderr
+        assert len(lines) == 1, f"{name}: expected one line on stderr, got:\n{stderr}"
+        assert parameter in lines[0], lines[0]
+        print(f"  {name}: {lines[0]}")
+
+
+# --------------------------------------------------------------------------- (e) SIGINT, SIGTERM
+@pytest.mark.parametrize("mode, sig", [("lockstep", signal.SIGINT), ("realtime", signal.SIGTERM)],
+                         ids=["lockstep-SIGINT", "realtime-SIGTERM"])
+def test_every_node_exits_within_2_s_of_the_signal(tmp_path: Path, domain: int, mode: str,
+                                                    sig: signal.Signals) -> None:
+    params = realtime_params() if mode == "realtime" else {}
+    with probe_context(domain) as context:
+        probe = Probe(context, {TOPIC_TRUTH: (JointState, True), TOPIC_COMMAND: (JointState, True),
+                                TOPIC_REFERENCE: (JointTrajectory, True)})
+        try:
+            # Stopped one by one in the rig's order (plant first), each with a 5 s deadline so that
+            # a slow exit is measured rather than cut at the bound.
+            rig = Rig(rig_specs(params), run_dir=tmp_path, domain_id=domain, stop_signal=sig,
+                      stop_timeout=5.0, raise_on_hang=False)
+            with rig:
+                probe.spin_until(lambda: all(len(probe.messages[t]) > 10 for t in probe.messages),
+                                 GRAPH_TIMEOUT, "truth, command and reference messages (all nodes running)", rig)
+        finally:
+            probe.close()
+    times = {name: p.stop_seconds for name, p in rig.processes.items()}
+    print(f"\n{mode}, {signal.Signals(sig).name}: " + ", ".join(f"{n} {t:.3f} s" for n, t in times.items()))
+    assert rig.exit_codes == {"plant": 0, "reference": 0, "controller": 0}, rig.describe()
+    slow = {n: t for n, t in times.items() if t > SIGNAL_BOUND}
+    assert not slow, f"nodes slower than {SIGNAL_BOUND} s to exit: {slow}\n{rig.describe()}"

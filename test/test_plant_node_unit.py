@@ -1,0 +1,309 @@
+"""In-process checks of the plant and reference nodes: serialised-message templates, the lockstep
+data flow against the offline runner, the push-rod dropout and the reference samples.
+
+The nodes are never spun: their callbacks are called directly and their publishers replaced by
+recorders, in a private context with discovery off (nothing reaches another run on this machine).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from builtin_interfaces.msg import Duration, Time  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
+
+from ehb_hil.core.build import build_reference, build_rig  # noqa: E402
+from ehb_hil.core.offline import run_closed_loop  # noqa: E402
+from ehb_hil.core.params import defaults, merge  # noqa: E402
+from ehb_hil.core.sensors import push_rod_to_angle  # noqa: E402
+from ehb_hil.nodes.common import StartupError, joint_state, stamp_from_ns  # noqa: E402
+from ehb_hil.nodes.plant_node import CdrTemplate, PlantNode, command_from_cdr  # noqa: E402
+from ehb_hil.nodes.reference_node import ReferenceNode, clock_from_cdr, taylor_sample  # noqa: E402
+
+
+class Recorder:
+    """Stands in for a publisher: keeps what is published."""
+
+    def __init__(self) -> None:
+        self.sent: list = []
+
+    def publish(self, msg) -> None:
+        self.sent.append(msg)
+
+
+@pytest.fixture
+def context(monkeypatch):
+    # No discovery: these nodes must not be seen by (or see) rig processes of other runs.
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "OFF")
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def _overrides(**values) -> list[Parameter]:
+    return [Parameter(name.replace("__", "."), value=value) for name, value in values.items()]
+
+
+def _plant(context, **values) -> PlantNode:
+    node = PlantNode(context=context, parameter_overrides=_overrides(**values))
+    for name in ("_hall_pub", "_push_rod_pub", "_truth_pub", "_diag_pub"):
+        setattr(node, name, Recorder())
+    if hasattr(node, "_clock_pub"):
+        node._clock_pub = Recorder()
+    return node
+
+
+def _command(ns: int, u: float) -> bytes:
+    return serialize_message(joint_state(stamp_from_ns(ns), ["motor"], [math.nan], effort=[u]))
+
+
+# --------------------------------------------------------------------------- templates and parsing
+def test_joint_state_template_patches_to_the_message_rclpy_would_send():
+    msg = joint_state(Time(), ["driven_gear", "drive_gear"], [math.nan] * 2, [math.nan] * 2, [math.nan] * 2)
+    slots = [(msg.position, 0), (msg.position, 1), (msg.velocity, 0), (msg.velocity, 1), (msg.effort, 0),
+             (msg.effort, 1)]
+    template = CdrTemplate(msg, stamps=[msg.header.stamp], slots=slots)
+    blank = deserialize_message(template.payload(), JointState)
+    assert (blank.header.stamp.sec, blank.header.stamp.nanosec) == (0, 0)
+    assert all(math.isnan(v) for v in [*blank.position, *blank.velocity, *blank.effort])
+    rng = random.Random(1)
+    for _ in range(20):
+        values = [rng.uniform(-1e3, 1e3) for _ in slots]
+        sec, nanosec = rng.randrange(0, 2**31), rng.randrange(0, 10**9)
+        template.set_stamp(sec, nanosec)
+        for i, v in enumerate(values):
+            template.set(i, v)
+        data = template.payload()
+        expected = joint_state(Time(sec=sec, nanosec=nanosec), ["driven_gear", "drive_gear"], values[0:2],
+                               values[2:4], values[4:6])
+        assert len(data) == len(serialize_message(expected))
+        got = deserialize_message(data, JointState)
+        assert got == expected
+
+
+def test_template_padding_is_zero_so_equal_values_give_equal_bytes():
+    def make() -> CdrTemplate:
+        msg = joint_state(Time(), ["push_rod", "pwm_duty"], [math.nan] * 2)
+        return CdrTemplate(msg, stamps=[msg.header.stamp], slots=[(msg.position, 0), (msg.position, 1)])
+
+    first, second = make(), make()
+    for template in (first, second):
+        template.set_stamp(1, 2)
+        template.set(0, 1e-3)
+        template.set(1, 0.25)
+    assert first.payload() == second.payload()
+    # header.frame_id "" is length 1 + NUL, then 3 padding bytes before the name count.
+    assert first.payload()[4 + 13:4 + 16] == bytes(3)
+
+
+def test_trajectory_and_clock_templates():
+    point = JointTrajectoryPoint(positions=[0.0], velocities=[0.0], accelerations=[0.0], effort=[0.0, 0.0, 0.0],
+                                 time_from_start=Duration())
+    msg = JointTrajectory(joint_names=["driven_gear"], points=[point])
+    template = CdrTemplate(msg, stamps=[msg.header.stamp, point.time_from_start],
+                           slots=[(point.positions, 0), (point.velocities, 0), (point.accelerations, 0),
+                                  (point.effort, 0), (point.effort, 1), (point.effort, 2)])
+    template.set_stamp(12, 345, 0)
+    template.set_stamp(6, 789, 1)
+    for i in range(6):
+        template.set(i, 0.5 + i)
+    got = deserialize_message(template.payload(), JointTrajectory)
+    assert (got.header.stamp.sec, got.header.stamp.nanosec) == (12, 345)
+    p = got.points[0]
+    assert (p.time_from_start.sec, p.time_from_start.nanosec) == (6, 789)
+    assert (list(p.positions), list(p.velocities), list(p.accelerations), list(p.effort)) == \
+        ([0.5], [1.5], [2.5], [3.5, 4.5, 5.5])
+    assert list(got.joint_names) == ["driven_gear"]
+
+    clock = Clock()
+    ctemplate = CdrTemplate(clock, stamps=[clock.clock])
+    ctemplate.set_stamp(3, 999_999_999)
+    assert deserialize_message(ctemplate.payload(), Clock).clock == Time(sec=3, nanosec=999_999_999)
+    assert clock_from_cdr(ctemplate.payload()) == (3, 999_999_999)
+
+
+@pytest.mark.parametrize("frame_id", ["", "a", "abc", "base_link", "0123456"])
+def test_command_from_cdr_reads_stamp_and_first_effort_of_any_layout(frame_id):
+    rng = random.Random(len(frame_id))
+    for names in ([], ["motor"], ["m", "motor_2", "x"]):
+        for n_pos in (0, 1, 3):
+            for n_eff in (0, 1, 2):
+                msg = JointState(name=names, position=[rng.random() for _ in range(n_pos)],
+                                 velocity=[rng.random() for _ in range((n_pos + 1) % 3)],
+                                 effort=[rng.uniform(-5, 5) for _ in range(n_eff)])
+                msg.header.frame_id = frame_id
+                msg.header.stamp = Time(sec=rng.randrange(2**31), nanosec=rng.randrange(10**9))
+                sec, nanosec, u = command_from_cdr(serialize_message(msg))
+                assert (sec, nanosec) == (msg.header.stamp.sec, msg.header.stamp.nanosec)
+                if n_eff:
+                    assert u == msg.effort[0]
+                else:
+                    assert math.isnan(u)
+
+
+def test_taylor_sample_is_exact_for_a_quartic():
+    # x(t) = t^4 at t_k = 1: (1, 4, 12, 24, 24); at 1 + d the expansion is exact.
+    d = 3e-4
+    got = taylor_sample((1.0, 4.0, 12.0, 24.0, 24.0, 0.0), d, 0.7)
+    t = 1.0 + d
+    assert got == pytest.approx((t**4, 4 * t**3, 12 * t**2, 24 * t, 24.0, 0.7), rel=1e-13)
+
+
+# --------------------------------------------------------------------------- plant node
+def test_bad_parameter_is_a_startup_error(context):
+    with pytest.raises(StartupError, match="integration_rate"):
+        PlantNode(context=context, parameter_overrides=_overrides(integration_rate=1500.0))
+
+
+def test_lockstep_plant_reproduces_the_offline_loop(context):
+    config = merge({"reference": {"duration": 0.1}})
+    record = run_closed_loop(build_rig(config))
+    rig = build_rig(config)  # fresh observer, law and table for the stand-in controller
+    rig.observer.reset()
+    rig.law.reset()
+    steps = len(record.t) - 1
+    node = _plant(context, run_duration=steps / 1000.0)
+    try:
+        node._start_lockstep()
+        u_prev = 0.0
+        for k in range(steps):
+            hall = deserialize_message(node._hall_pub.sent[-1], JointState)
+            push_rod = deserialize_message(node._push_rod_pub.sent[-1], JointState)
+            ns = hall.header.stamp.sec * 10**9 + hall.header.stamp.nanosec
+            assert ns == round(k / 1000 * 1e9)
+            assert push_rod.header.stamp == hall.header.stamp
+            assert deserialize_message(node._clock_pub.sent[-1], Clock).clock == hall.header.stamp
+            assert hall.position[0] == record.hall[k] and push_rod.position[0] == record.push_rod[k]
+            x1 = push_rod_to_angle(push_rod.position[0], rig.push_rod_lead)
+            x_hat = rig.observer.update(u_prev, hall.position[0], x1)
+            u = rig.law.step(k * rig.reference.dt, x_hat, rig.reference.sample(k)[:5])
+            node._on_command_lockstep(_command(ns + 1, 0.0))  # another stamp: ignored
+            node._on_command_lockstep(_command(ns, u))
+            u_prev = u
+        assert node._state == "complete" and node._rejected == steps
+        truths = [deserialize_message(b, JointState) for b in node._truth_pub.sent]
+        assert len(truths) == steps
+        for k, truth in enumerate(truths):
+            assert list(truth.name) == ["driven_gear", "drive_gear"]
+            assert (truth.position[0], truth.velocity[0], truth.position[1], truth.velocity[1]) == \
+                tuple(record.x[k])
+            assert truth.effort[0] == record.transmitted[k] and truth.effort[1] == record.u[k]
+    finally:
+        node.destroy_node()
+
+
+def test_resend_republishes_the_cached_sample_and_nonfinite_torque_is_zero(context):
+    node = _plant(context, lockstep_resend_period=0.001)
+    try:
+        node._start_lockstep()
+        first = (node._clock_pub.sent[-1], node._hall_pub.sent[-1], node._push_rod_pub.sent[-1])
+        node._last_publish -= 1.0
+        node._on_poll_lockstep()
+        assert node._resends == 1
+        assert (node._clock_pub.sent[-1], node._hall_pub.sent[-1], node._push_rod_pub.sent[-1]) == first
+        node._on_command_lockstep(_command(0, math.nan))
+        truth = deserialize_message(node._truth_pub.sent[-1], JointState)
+        assert truth.effort[1] == 0.0 and node._nonfinite == 1 and node._k == 1
+    finally:
+        node.destroy_node()
+
+
+def test_push_rod_dropout_skips_messages_but_keeps_the_noise_sequence(context):
+    plain = _plant(context)
+    faulty = _plant(context, fault__push_rod_dropout_start=0.005, fault__push_rod_dropout_end=0.008)
+    try:
+        for node in (plain, faulty):
+            node._start_lockstep()
+            for k in range(12):
+                node._on_command_lockstep(_command(k * 1_000_000, 1.0))
+        stamps = [deserialize_message(b, JointState).header.stamp.nanosec // 1_000_000
+                  for b in faulty._push_rod_pub.sent]
+        assert stamps == [0, 1, 2, 3, 4, 8, 9, 10, 11, 12]
+        assert faulty._dropped == 3
+        assert faulty._truth_pub.sent == plain._truth_pub.sent
+        kept = [b for b in plain._push_rod_pub.sent
+                if not 5 <= deserialize_message(b, JointState).header.stamp.nanosec // 1_000_000 < 8]
+        assert kept == faulty._push_rod_pub.sent
+        # Settable while running: end the dropout at once.
+        faulty.set_parameters(_overrides(fault__push_rod_dropout_start=-1.0))
+        assert not faulty._dropout(0.006)
+        assert not faulty.set_parameters(_overrides(run_duration=1.0))[0].successful
+    finally:
+        plain.destroy_node()
+        faulty.destroy_node()
+
+
+# --------------------------------------------------------------------------- reference node
+def test_reference_answers_clock_with_table_rows_evaluations_and_held_end(context):
+    node = ReferenceNode(context=context)
+    node._publisher = Recorder()
+    node._diag_pub = Recorder()
+    try:
+        ref = build_reference(defaults("reference"))
+        table = ref.table(1e-3)
+
+        def answer(ns: int) -> JointTrajectory:
+            node._on_clock(serialize_message(Clock(clock=stamp_from_ns(ns))))
+            return deserialize_message(node._publisher.sent[-1], JointTrajectory)
+
+        def values(msg: JointTrajectory) -> tuple:
+            p = msg.points[0]
+            return (p.positions[0], p.velocities[0], p.accelerations[0], *p.effort)
+
+        for k in (0, 1, 250, 1234):
+            msg = answer(round(k / 1000 * 1e9))
+            assert values(msg) == table.sample(k)
+            assert msg.header.stamp == stamp_from_ns(round(k / 1000 * 1e9))
+            assert msg.points[0].time_from_start == Duration(sec=msg.header.stamp.sec,
+                                                             nanosec=msg.header.stamp.nanosec)
+        xd, r = ref.evaluate(0.3004)
+        assert values(answer(300_400_000)) == pytest.approx((*xd, r), rel=1e-12, abs=1e-12)
+        assert node._off_grid == 1
+        assert values(answer(100 * 10**9)) == table.sample(len(table) - 1)
+        assert node._held == 1
+    finally:
+        node.destroy_node()
+
+
+def test_realtime_tick_steps_by_elapsed_time_and_zeroes_a_stale_command(context):
+    node = _plant(context, clock_mode="realtime", command_timeout=0.005)
+    node._tick_timer.cancel()
+    now = {"ns": 0}
+    node._now_ns = lambda: now["ns"]
+    try:
+        def tick(ms: float) -> JointState:
+            now["ns"] = round(ms * 1e6)
+            node._on_tick()
+            return deserialize_message(node._truth_pub.sent[-1], JointState)
+
+        def command(ms: float, u: float) -> None:
+            now["ns"] = round(ms * 1e6)
+            node._on_command_realtime(_command(0, u))
+
+        assert tick(0.0).effort[1] == 0.0 and node._timeout_ticks == 0  # no command yet: not a timeout
+        command(0.5, 5.0)
+        truth = tick(1.0)
+        assert truth.effort[1] == 5.0 and truth.header.stamp == stamp_from_ns(1_000_000)
+        assert node._plant.t == pytest.approx(0.001)
+        assert tick(2.0).effort[1] == 5.0
+        assert node._plant.applied_torque == 5.0  # held from 1 ms to 2 ms
+        assert tick(30.0).effort[1] == 0.0  # a stall: at most 10 periods stepped, the command is stale
+        assert node._plant.t == pytest.approx(0.012)
+        assert node._timeout_ticks == 1 and node._timed_out
+        assert node._diag_pub.sent[-1].status[0].level == DiagnosticStatus.ERROR  # published at once
+        command(31.0, math.inf)
+        assert tick(32.0).effort[1] == 0.0 and node._nonfinite == 1 and not node._timed_out
+        assert len(node._hall_pub.sent) == 5 == len(node._push_rod_pub.sent)
+    finally:
+        node.destroy_node()
