@@ -152,8 +152,14 @@ def _fmt(value) -> str:
 def _bench_parser(prog: str = "ehb-hil bench") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description="Print speed figures (never asserted by tests).")
     p.add_argument("--offline", action="store_true", help="µs per 1 kHz control step of the offline runner "
-                   "for each controller, with a breakdown (the default and, for now, the only benchmark)")
-    p.add_argument("--repeat", type=int, default=3, help="runs per figure; the best is reported (default 3)")
+                   "for each controller, with a breakdown (the default when no benchmark is named)")
+    p.add_argument("--lockstep", action="store_true", help="the three nodes in lockstep in separate processes: "
+                   "steps per wall second next to a ping-pong round trip measured in the same run")
+    p.add_argument("--realtime", action="store_true", help="the three nodes at 1 kHz on the wall clock: late "
+                   "cycles, sensor-to-actuation latency, CPU per node")
+    p.add_argument("--seconds", type=float, default=None,
+                   help="length of the lockstep (default 2 s) and realtime (default 5 s) runs")
+    p.add_argument("--repeat", type=int, default=3, help="offline: runs per figure; the best is reported (default 3)")
     return p
 
 
@@ -162,7 +168,17 @@ def bench(args: argparse.Namespace) -> int:
 
     if args.repeat < 1:
         raise UserError(f"--repeat must be ≥ 1, got {args.repeat}")
-    offline_benchmark(repeat=args.repeat)
+    if args.seconds is not None and not args.seconds > 0:
+        raise UserError(f"--seconds must be > 0, got {args.seconds}")
+    if args.offline or not (args.lockstep or args.realtime):
+        offline_benchmark(repeat=args.repeat)
+    if args.lockstep or args.realtime:
+        from ehb_hil.bench_ros import lockstep_benchmark, realtime_benchmark
+
+        if args.lockstep:
+            lockstep_benchmark(**({} if args.seconds is None else {"seconds": args.seconds}))
+        if args.realtime:
+            realtime_benchmark(**({} if args.seconds is None else {"seconds": args.seconds}))
     return 0
 
 

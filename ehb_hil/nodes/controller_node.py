@@ -270,6 +270,7 @@ class ControllerNode(Node):
         self._ref_repeats = 0
         self._base_ns = _NEVER  # first stamp seen: the "age" origin of an input never received
         self._answered_ns = _NEVER
+        self._complete_seen = False  # lockstep: a cycle with every sensor current has happened
 
         # ---- loop state
         self._u_prev = 0.0
@@ -453,6 +454,8 @@ class ControllerNode(Node):
         if hall_wait or rod_wait:
             # Resends of S seen twice: every message of the first resend has had a whole resend
             # period to arrive, so the sensor's sample of S was not published.
+            if not self._complete_seen:
+                return  # before the first complete set a missing sensor is still being discovered
             if not (self._ref_repeats >= _GIVE_UP_RESENDS
                     or (h == s and self._hall_repeats >= _GIVE_UP_RESENDS)
                     or (r == s and self._rod_repeats >= _GIVE_UP_RESENDS)):
@@ -462,6 +465,8 @@ class ControllerNode(Node):
         # The offline grid time t = k·dt (k from the integer-ns stamp, exact for any realistic k).
         k = round(s * self._rate / _NS_PER_S)
         self._answered_ns = s
+        if hall_ok and rod_ok:
+            self._complete_seen = True
         self._control(k * self._dt, s, hall_ok, rod_ok, rx)
 
     def _republish(self) -> None:

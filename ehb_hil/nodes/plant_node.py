@@ -534,7 +534,11 @@ class PlantNode(Node):
     def _on_poll_lockstep(self) -> None:
         if self._state == _WAITING:
             # Never a fixed sleep: start once a controller can hear us and we can hear it.
-            if self._command_sub.get_publisher_count() > 0 and self._hall_pub.get_subscription_count() > 0:
+            # Every sample channel must be matched, or the first samples are lost and the
+            # controller would have to give up on a sensor that is merely still being discovered.
+            if (self._command_sub.get_publisher_count() > 0 and self._hall_pub.get_subscription_count() > 0
+                    and self._push_rod_pub.get_subscription_count() > 0
+                    and self._clock_pub.get_subscription_count() > 0):
                 self.get_logger().info("graph up: lockstep started")
                 self._start_lockstep()
             return
