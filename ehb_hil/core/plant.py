@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import Any, Protocol, Sequence, runtime_checkable
+from typing import Protocol, Sequence, runtime_checkable
 
+from ehb_hil.core.checks import require_finite as _require_finite
+from ehb_hil.core.checks import require_positive as _require_positive
 from ehb_hil.core.deadzone import dead_zone_energy, dead_zone_torque
 
 __all__ = [
@@ -31,25 +33,6 @@ __all__ = [
 ]
 
 State = tuple[float, float, float, float]
-
-
-def _require_finite(name: str, value: Any, unit: str) -> float:
-    if isinstance(value, (bool, str, bytes)):
-        raise ValueError(f"{name} must be a finite number ({unit}), got {value!r}")
-    try:
-        value_f = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number ({unit}), got {value!r}") from None
-    if not math.isfinite(value_f):
-        raise ValueError(f"{name} must be a finite number ({unit}), got {value!r}")
-    return value_f
-
-
-def _require_positive(name: str, value: Any, unit: str) -> float:
-    value_f = _require_finite(name, value, unit)
-    if value_f <= 0.0:
-        raise ValueError(f"{name} must be > 0 ({unit}), got {value!r}")
-    return value_f
 
 
 _PARAM_UNITS = {

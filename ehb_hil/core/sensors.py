@@ -8,12 +8,14 @@ sensor's PWM duty cycle, quantised, noisy and one PWM period late.
 from __future__ import annotations
 
 import math
-import operator
 from collections import deque
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
+
+from ehb_hil.core.checks import require_finite as _finite
+from ehb_hil.core.checks import require_integer as _integer
+from ehb_hil.core.checks import require_positive as _positive
 
 __all__ = [
     "HallSensor",
@@ -28,38 +30,6 @@ _NOISE_BLOCK = 1024
 # Fraction of a PWM period within which a call time counts as on a period boundary; absorbs the
 # drift of t accumulated as k·dt in floats (far below any real timing jitter).
 _BOUNDARY_TOLERANCE = 1e-3
-
-
-def _finite(name: str, value: Any, unit: str) -> float:
-    if isinstance(value, (bool, str, bytes)):
-        raise ValueError(f"{name} must be a finite number ({unit}), got {value!r}")
-    try:
-        value_f = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a finite number ({unit}), got {value!r}") from None
-    if not math.isfinite(value_f):
-        raise ValueError(f"{name} must be a finite number ({unit}), got {value!r}")
-    return value_f
-
-
-def _positive(name: str, value: Any, unit: str) -> float:
-    value_f = _finite(name, value, unit)
-    if value_f <= 0.0:
-        raise ValueError(f"{name} must be > 0 ({unit}), got {value!r}")
-    return value_f
-
-
-def _integer(name: str, value: Any, low: int, high: int | None = None) -> int:
-    if isinstance(value, bool):
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-    try:
-        value_i = operator.index(value)
-    except TypeError:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}") from None
-    if value_i < low or (high is not None and value_i > high):
-        expected = f"in {low}..{high}" if high is not None else f">= {low}"
-        raise ValueError(f"{name} must be an integer {expected}, got {value!r}")
-    return value_i
 
 
 def angle_to_push_rod(x1: float, lead: float = 0.005) -> float:
