@@ -210,6 +210,20 @@ NODES = {
 }
 
 
+# Commands with their own argument parsers: name -> (module, function taking argv and prog).
+TOOLS = {
+    "score": ("ehb_hil.bag.score", "main", "score a recorded bag: metrics, timing, pass/fail, figures, report"),
+    "compare": ("ehb_hil.bag.figures", "main", "overlay several bags in figures and one table"),
+}
+
+
+def _run_tool(name: str, argv: Sequence[str]) -> int:
+    import importlib
+
+    module, function, _ = TOOLS[name]
+    return getattr(importlib.import_module(module), function)(list(argv), prog=f"ehb-hil {name}")
+
+
 def _run_node(name: str, argv: Sequence[str]) -> int:
     import importlib
 
@@ -233,9 +247,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _run(argv[0], argv[1:], f"ehb-hil {argv[0]}")
     if argv and argv[0] in NODES:
         return _run_node(argv[0], argv[1:])
-    usage = ("usage: ehb-hil {" + ",".join([*COMMANDS, *NODES]) + "} ...\n\n"
+    if argv and argv[0] in TOOLS:
+        return _run_tool(argv[0], argv[1:])
+    usage = ("usage: ehb-hil {" + ",".join([*COMMANDS, *TOOLS, *NODES]) + "} ...\n\n"
              + __doc__.strip().splitlines()[0] + "\n\ncommands:\n"
              + "\n".join(f"  {n:<12}{COMMANDS[n][0]('').description.split('.')[0]}" for n in COMMANDS)
+             + "\n" + "\n".join(f"  {n:<12}{TOOLS[n][2]}" for n in TOOLS)
              + "\n" + "\n".join(f"  {n:<12}the {n} node (ROS 2; arguments: --ros-args ...)" for n in NODES))
     if argv and argv[0] in ("-h", "--help"):
         print(usage)

@@ -1,0 +1,31 @@
+"""Rosbag2 (MCAP) bags of the rig: the recorder's writer, repair of a truncated bag, shared constants.
+
+Bags use the Jazzy rosbag2 layout (DESIGN §4): a directory with ``metadata.yaml`` (version 8) and one
+``.mcap`` file (ros2msg schemas, cdr encoding). Log time is the receive time (rosbag2's convention);
+each message's sample time stays in its header. Values are SI units.
+"""
+
+from __future__ import annotations
+
+__all__ = ["BagError", "DEFAULT_TOPICS", "DISCOVERED_PREFIX", "TRUTH_TOPIC", "RUN_METADATA_FILE",
+           "TRUNCATED_SUFFIX"]
+
+
+class BagError(Exception):
+    """A bag cannot be written, read or repaired; the message is one line for the user."""
+
+
+#: The rig's topics (README topics table), recorded by default; other ``/ehb/**`` topics are added
+#: when they appear in the graph.
+DEFAULT_TOPICS: tuple[str, ...] = (
+    "/ehb/reference", "/ehb/sensors/hall", "/ehb/sensors/push_rod", "/ehb/command", "/ehb/truth",
+    "/ehb/controller/state", "/diagnostics", "/clock",
+)
+#: Prefix of the topics the recorder discovers from the graph.
+DISCOVERED_PREFIX = "/ehb/"
+#: The plant's ground truth, one message per control instant: gaps in its stamps are drops.
+TRUTH_TOPIC = "/ehb/truth"
+#: Sidecar with the run's metadata in a bag directory.
+RUN_METADATA_FILE = "run.yaml"
+#: Suffix given to the original of a repaired truncated ``.mcap``.
+TRUNCATED_SUFFIX = ".truncated"

@@ -1,0 +1,572 @@
+"""Read a rig bag into numpy arrays, one per signal, aligned by header stamp.
+
+:func:`read_run` iterates the bag's raw CDR messages with rosbags' ``AnyReader`` and decodes the
+``sensor_msgs/JointState`` and ``trajectory_msgs/JointTrajectory`` messages itself: the messages of
+one topic share their layout (same names, same array lengths), so the bytes of all messages of one
+length are stacked into one ``uint8`` matrix, the layout is parsed once from the first row, every
+row's non-value bytes are checked against it, and the stamps and float64 arrays are read as column
+views. Rows that do not match (another layout) are decoded with rosbags' ``deserialize_cdr``.
+``/diagnostics`` (about 1 Hz) is always decoded by rosbags.
+
+The time base is the stamps of ``/ehb/truth`` (one per control instant); every other signal is
+placed on it by its header stamp, NaN where it has no sample. Values are SI units.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from ehb_hil.bag import RUN_METADATA_FILE, TRUTH_TOPIC, BagError
+
+__all__ = ["DiagnosticRecord", "RunData", "REQUIRED_TOPICS", "decode_joint_states",
+           "decode_trajectories", "read_benchmark", "read_run"]
+
+#: Topics without which a bag cannot be scored.
+REQUIRED_TOPICS: tuple[str, ...] = (TRUTH_TOPIC, "/ehb/reference")
+
+_REPAIR_HINT = "repair it with `ehb-hil bag repair {path}`"
+_JOINT_STATE = "sensor_msgs/msg/JointState"
+_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
+_DIAGNOSTICS = "diagnostic_msgs/msg/DiagnosticArray"
+_CDR_LE = b"\x00\x01"
+_NS = 1_000_000_000
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class DiagnosticRecord:
+    """One node's status in one ``/diagnostics`` message.
+
+    Attributes
+    ----------
+    stamp_ns : int
+        Header stamp of the array (ns; wall time on the rig).
+    level : int
+        0 OK, 1 WARN, 2 ERROR, 3 STALE.
+    message : str
+        The status message.
+    values : dict[str, str]
+        Key/value figures as published (strings; see :meth:`number`).
+    """
+
+    stamp_ns: int
+    level: int
+    message: str
+    values: dict[str, str]
+
+    def number(self, key: str) -> float | None:
+        """The value of `key` as a float, None if absent or not a number."""
+        try:
+            return float(self.values[key])
+        except (KeyError, ValueError):
+            return None
+
+
+@dataclass
+class RunData:
+    """The signals of one bag on the time base of ``/ehb/truth`` (SI units, NaN = no sample).
+
+    Attributes
+    ----------
+    path : Path
+        The bag directory.
+    stamp_ns : numpy.ndarray of int64
+        Truth header stamps, increasing, unique (ns).
+    t : numpy.ndarray
+        The same in seconds (s).
+    x1, x2, x3, x4 : numpy.ndarray
+        True driven-gear angle (rad), its rate (rad/s), motor angle (rad), its rate (rad/s).
+    D, u_applied : numpy.ndarray
+        Mesh torque and the torque the plant applied from the sample on (N·m).
+    hall : numpy.ndarray
+        Hall-quantised motor angle (rad).
+    push_rod, duty : numpy.ndarray
+        Decoded push-rod displacement (m) and the PWM duty it came from (0..1).
+    x_d, x_d1, x_d2, x_d3, x_d4 : numpy.ndarray
+        Smoothed reference and its four derivatives (rad, rad/s, ..., rad/s⁴).
+    r : numpy.ndarray
+        Ideal profile (rad).
+    u_command : numpy.ndarray
+        Controller's torque command stamped with the sample it was computed from (N·m).
+    state : dict[str, numpy.ndarray]
+        ``/ehb/controller/state`` columns by name (``x1_hat``, ``z1``, ``est_tau1``, ...).
+    diagnostics : dict[str, list[DiagnosticRecord]]
+        ``/diagnostics`` statuses by node name (``ehb_hil/controller``, ...), in bag order.
+    topic_stamps_ns : dict[str, numpy.ndarray]
+        Every topic's header stamps as recorded, before alignment (ns).
+    message_counts : dict[str, int]
+        Messages per topic.
+    meta : dict
+        The bag's ``run.yaml`` (empty if it has none).
+    """
+
+    path: Path
+    stamp_ns: NDArray[np.int64]
+    t: FloatArray
+    x1: FloatArray
+    x2: FloatArray
+    x3: FloatArray
+    x4: FloatArray
+    D: FloatArray
+    u_applied: FloatArray
+    hall: FloatArray
+    push_rod: FloatArray
+    duty: FloatArray
+    x_d: FloatArray
+    x_d1: FloatArray
+    x_d2: FloatArray
+    x_d3: FloatArray
+    x_d4: FloatArray
+    r: FloatArray
+    u_command: FloatArray
+    state: dict[str, FloatArray] = field(default_factory=dict)
+    diagnostics: dict[str, list[DiagnosticRecord]] = field(default_factory=dict)
+    topic_stamps_ns: dict[str, NDArray[np.int64]] = field(default_factory=dict)
+    message_counts: dict[str, int] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def message_total(self) -> int:
+        """Messages read from the bag, all topics."""
+        return sum(self.message_counts.values())
+
+
+# ------------------------------------------------------------------------------------ CDR layout
+@dataclass(frozen=True)
+class _Layout:
+    """Where the float64 arrays of one message layout are: (byte offset, count) per array."""
+
+    length: int
+    arrays: tuple[tuple[int, int], ...]
+    names: tuple[str, ...]
+    variable: tuple[tuple[int, int], ...] = ()  # other bytes that differ between messages (offset, size)
+
+
+def _align(offset: int, size: int) -> int:
+    # CDR aligns relative to the end of the 4-byte encapsulation header.
+    rem = (offset - 4) % size
+    return offset + (size - rem if rem else 0)
+
+
+def _read_string(data: bytes, offset: int) -> tuple[str, int]:
+    offset = _align(offset, 4)
+    (size,) = struct.unpack_from("<I", data, offset)
+    offset += 4
+    text = data[offset:offset + size - 1].decode() if size else ""
+    return text, offset + size
+
+
+def _read_strings(data: bytes, offset: int) -> tuple[list[str], int]:
+    offset = _align(offset, 4)
+    (count,) = struct.unpack_from("<I", data, offset)
+    offset += 4
+    names = []
+    for _ in range(count):
+        text, offset = _read_string(data, offset)
+        names.append(text)
+    return names, offset
+
+
+def _read_float_seq(data: bytes, offset: int) -> tuple[tuple[int, int], int]:
+    offset = _align(offset, 4)
+    (count,) = struct.unpack_from("<I", data, offset)
+    offset += 4
+    if count:
+        offset = _align(offset, 8)
+    return (offset, count), offset + 8 * count
+
+
+def _joint_state_layout(data: bytes) -> _Layout:
+    """Layout of a little-endian JointState: header, name[], position[], velocity[], effort[]."""
+    _, offset = _read_string(data, 12)  # after stamp (4..12): frame_id
+    names, offset = _read_strings(data, offset)
+    arrays = []
+    for _ in range(3):
+        span, offset = _read_float_seq(data, offset)
+        arrays.append(span)
+    if offset != len(data):
+        raise ValueError("trailing bytes")
+    return _Layout(len(data), tuple(arrays), tuple(names))
+
+
+def _trajectory_layout(data: bytes) -> _Layout:
+    """Layout of a one-point JointTrajectory: positions, velocities, accelerations, effort."""
+    _, offset = _read_string(data, 12)
+    names, offset = _read_strings(data, offset)
+    offset = _align(offset, 4)
+    (points,) = struct.unpack_from("<I", data, offset)
+    if points != 1:
+        raise ValueError("not one point")
+    offset += 4
+    arrays = []
+    for _ in range(4):
+        span, offset = _read_float_seq(data, offset)
+        arrays.append(span)
+    stamp = _align(offset, 4)
+    offset = stamp + 8  # time_from_start
+    if offset != len(data):
+        raise ValueError("trailing bytes")
+    return _Layout(len(data), tuple(arrays), tuple(names), ((stamp, 8),))
+
+
+@dataclass
+class _Decoded:
+    """Stamps (ns) and float arrays (one matrix per array, rows = messages) of one topic."""
+
+    stamp_ns: NDArray[np.int64]
+    arrays: list[FloatArray]
+    names: tuple[str, ...]
+
+
+def _decode(raw: list[bytes], layout_of, fallback) -> _Decoded:
+    """Decode messages of one type: vectorised per length group, `fallback` for odd rows.
+
+    Arrays of different lengths across messages are NaN-padded to the longest; the names are those
+    of the first message.
+    """
+    n = len(raw)
+    lengths = np.fromiter(map(len, raw), dtype=np.int64, count=n)
+    stamps = np.zeros(n, dtype=np.int64)
+    names: tuple[str, ...] | None = None
+    pieces: list[tuple[NDArray[np.int64], list[FloatArray], tuple[str, ...]]] = []
+    slow: list[int] = []
+    unique, first_index = np.unique(lengths, return_index=True)
+    for length in unique[np.argsort(first_index)]:  # groups in order of first appearance
+        rows = np.flatnonzero(lengths == length)
+        first = raw[int(rows[0])]
+        try:
+            if first[:2] != _CDR_LE:
+                raise ValueError("not little-endian CDR")
+            layout = layout_of(first)
+        except (ValueError, struct.error, UnicodeDecodeError):
+            slow.extend(rows.tolist())
+            continue
+        matrix = np.frombuffer(b"".join(raw[i] for i in rows), dtype=np.uint8).reshape(rows.size, int(length))
+        structural = np.ones(int(length), dtype=bool)
+        structural[4:12] = False
+        for offset, count in layout.arrays:
+            structural[offset:offset + 8 * count] = False
+        for offset, size in layout.variable:
+            structural[offset:offset + size] = False
+        same = np.all(matrix[:, structural] == matrix[0, structural], axis=1)
+        good = rows[same]
+        slow.extend(rows[~same].tolist())
+        matrix = matrix[same]
+        sec = np.ascontiguousarray(matrix[:, 4:8]).view("<i4")[:, 0].astype(np.int64)
+        nsec = np.ascontiguousarray(matrix[:, 8:12]).view("<u4")[:, 0].astype(np.int64)
+        stamps[good] = sec * _NS + nsec
+        arrays = [np.ascontiguousarray(matrix[:, o:o + 8 * c]).view("<f8").reshape(good.size, c)
+                  for o, c in layout.arrays]
+        pieces.append((good, arrays, layout.names))
+    if slow:
+        slow_rows = np.array(sorted(slow), dtype=np.int64)
+        slow_stamps, slow_arrays, slow_names = fallback([raw[i] for i in slow_rows])
+        stamps[slow_rows] = slow_stamps
+        pieces.append((slow_rows, slow_arrays, slow_names))
+    if not pieces:
+        return _Decoded(stamps, [], ())
+    count = len(pieces[0][1])
+    widths = [max(arrays[j].shape[1] for _, arrays, _ in pieces) for j in range(count)]
+    out = [np.full((n, w), np.nan) for w in widths]
+    for rows, arrays, piece_names in pieces:
+        if names is None and rows.size and int(rows.min()) == 0:  # the piece holding the first message
+            names = piece_names
+        for target, values in zip(out, arrays):
+            target[rows, :values.shape[1]] = values
+    if names is None:
+        names = pieces[0][2]
+    return _Decoded(stamps, out, names)
+
+
+def _typestore():
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def _padded(rows: list[list[float]], count: int) -> FloatArray:
+    width = max((len(r) for r in rows), default=0)
+    out = np.full((count, width), np.nan)
+    for i, values in enumerate(rows):
+        out[i, :len(values)] = values
+    return out
+
+
+def _slow_joint_states(raw: list[bytes]):
+    store = _typestore()
+    stamps, cols, names = [], [[], [], []], ()
+    for i, data in enumerate(raw):
+        msg = store.deserialize_cdr(data, _JOINT_STATE)
+        stamps.append(msg.header.stamp.sec * _NS + msg.header.stamp.nanosec)
+        if i == 0:
+            names = tuple(msg.name)
+        for j, values in enumerate((msg.position, msg.velocity, msg.effort)):
+            cols[j].append(list(values))
+    return np.array(stamps, dtype=np.int64), [_padded(c, len(raw)) for c in cols], names
+
+
+def _slow_trajectories(raw: list[bytes]):
+    store = _typestore()
+    stamps, cols, names = [], [[], [], [], []], ()
+    for i, data in enumerate(raw):
+        msg = store.deserialize_cdr(data, _TRAJECTORY)
+        stamps.append(msg.header.stamp.sec * _NS + msg.header.stamp.nanosec)
+        if i == 0:
+            names = tuple(msg.joint_names)
+        point = msg.points[0] if msg.points else None
+        fields = ((point.positions, point.velocities, point.accelerations, point.effort) if point
+                  else ((), (), (), ()))
+        for j, values in enumerate(fields):
+            cols[j].append(list(values))
+    return np.array(stamps, dtype=np.int64), [_padded(c, len(raw)) for c in cols], names
+
+
+def decode_joint_states(raw: list[bytes]) -> tuple[NDArray[np.int64], list[FloatArray], tuple[str, ...]]:
+    """Decode CDR ``sensor_msgs/JointState`` messages of one topic.
+
+    Parameters
+    ----------
+    raw : list of bytes
+        Serialised messages (CDR with its 4-byte encapsulation header).
+
+    Returns
+    -------
+    stamps : numpy.ndarray of int64
+        Header stamps (ns).
+    arrays : list of numpy.ndarray
+        position, velocity, effort: one (messages × names) matrix each.
+    names : tuple of str
+        The joint names of the first layout.
+    """
+    decoded = _decode(raw, _joint_state_layout, _slow_joint_states)
+    return decoded.stamp_ns, decoded.arrays, decoded.names
+
+
+def decode_trajectories(raw: list[bytes]) -> tuple[NDArray[np.int64], list[FloatArray], tuple[str, ...]]:
+    """Decode CDR one-point ``trajectory_msgs/JointTrajectory`` messages of one topic.
+
+    Returns
+    -------
+    stamps, arrays, names
+        As :func:`decode_joint_states`; arrays are positions, velocities, accelerations, effort.
+    """
+    decoded = _decode(raw, _trajectory_layout, _slow_trajectories)
+    return decoded.stamp_ns, decoded.arrays, decoded.names
+
+
+# ------------------------------------------------------------------------------------ reading
+def _check_bag_path(path: Path) -> None:
+    if not path.exists():
+        raise BagError(f"{path}: no such bag (expected a rosbag2 directory with metadata.yaml)")
+    if not path.is_dir():
+        raise BagError(f"{path}: not a bag directory (give the directory holding metadata.yaml and the .mcap)")
+    if not (path / "metadata.yaml").is_file():
+        if any(path.glob("*.mcap")) or any(path.glob("*.mcap" + ".truncated")):
+            raise BagError(f"{path}: no metadata.yaml, the recording did not finish; "
+                           + _REPAIR_HINT.format(path=path))
+        raise BagError(f"{path}: not a rosbag2 bag (no metadata.yaml)")
+
+
+def _read_meta(path: Path) -> dict[str, Any]:
+    sidecar = path / RUN_METADATA_FILE
+    if not sidecar.is_file():
+        return {}
+    try:
+        meta = yaml.safe_load(sidecar.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise BagError(f"{sidecar}: unreadable run metadata: {exc}".replace("\n", " ")) from None
+    return meta if isinstance(meta, dict) else {}
+
+
+def _raw_messages(path: Path) -> tuple[dict[str, list[bytes]], dict[str, str]]:
+    """Raw CDR bytes per topic and the topic types, in bag order."""
+    from rosbags.highlevel import AnyReader
+
+    by_topic: dict[str, list[bytes]] = {}
+    types: dict[str, str] = {}
+    try:
+        with AnyReader([path], default_typestore=_typestore()) as reader:
+            appenders = {}
+            for conn in reader.connections:
+                types[conn.topic] = conn.msgtype
+                by_topic.setdefault(conn.topic, [])
+                appenders[conn.id] = by_topic[conn.topic].append
+            for conn, _, data in reader.messages():
+                appenders[conn.id](data)
+    except Exception as exc:  # rosbags' AnyReaderError and friends, OSError, yaml errors
+        text = " ".join(str(exc).split())
+        if any(word in text.lower() for word in ("magic", "truncat", "unexpected end", "footer", "crc")):
+            raise BagError(f"{path}: the MCAP file is truncated or damaged ({text}); "
+                           + _REPAIR_HINT.format(path=path)) from None
+        raise BagError(f"{path}: cannot read the bag: {text}; if it was cut short, "
+                       + _REPAIR_HINT.format(path=path)) from None
+    return by_topic, types
+
+
+def _place(base: NDArray[np.int64], stamps: NDArray[np.int64], values: FloatArray) -> FloatArray:
+    """Values on the base stamps (NaN where absent; the last of duplicate stamps wins)."""
+    out = np.full((base.size,) + values.shape[1:], np.nan)
+    if not stamps.size or not base.size:
+        return out
+    idx = np.searchsorted(base, stamps)
+    idx_clipped = np.minimum(idx, base.size - 1)
+    hit = (idx < base.size) & (base[idx_clipped] == stamps)
+    out[idx_clipped[hit]] = values[hit]
+    return out
+
+
+def _diagnostics(raw: list[bytes]) -> dict[str, list[DiagnosticRecord]]:
+    store = _typestore()
+    result: dict[str, list[DiagnosticRecord]] = {}
+    for data in raw:
+        try:
+            msg = store.deserialize_cdr(data, _DIAGNOSTICS)
+        except Exception:  # a damaged diagnostics message is not worth failing the read
+            continue
+        ns = msg.header.stamp.sec * _NS + msg.header.stamp.nanosec
+        for status in msg.status:
+            result.setdefault(status.name, []).append(DiagnosticRecord(
+                ns, int(status.level), status.message, {kv.key: kv.value for kv in status.values}))
+    return result
+
+
+def read_run(bag_dir: str | Path) -> RunData:
+    """Read a rig bag into aligned numpy arrays.
+
+    Parameters
+    ----------
+    bag_dir : str or Path
+        The rosbag2 directory (metadata.yaml + .mcap).
+
+    Returns
+    -------
+    RunData
+
+    Raises
+    ------
+    BagError
+        Missing path, not a bag, a truncated or unfinished recording (the message says to run
+        ``ehb-hil bag repair BAG``), or a bag without ``/ehb/truth`` or ``/ehb/reference`` messages.
+    """
+    path = Path(bag_dir)
+    _check_bag_path(path)
+    by_topic, types = _raw_messages(path)
+    for topic in REQUIRED_TOPICS:
+        if not by_topic.get(topic):
+            have = ", ".join(sorted(t for t, msgs in by_topic.items() if msgs)) or "none"
+            raise BagError(f"{path}: no {topic} messages (topics with messages: {have}); "
+                           f"a scorable bag needs {', '.join(REQUIRED_TOPICS)}")
+    for topic, expected in ((TRUTH_TOPIC, _JOINT_STATE), ("/ehb/reference", _TRAJECTORY)):
+        if types.get(topic) != expected:
+            raise BagError(f"{path}: {topic} has type {types.get(topic)}, expected {expected}")
+
+    stamps_by_topic: dict[str, NDArray[np.int64]] = {}
+    truth_ns, (t_pos, t_vel, t_eff), _ = decode_joint_states(by_topic[TRUTH_TOPIC])
+    stamps_by_topic[TRUTH_TOPIC] = truth_ns
+    base = np.unique(truth_ns)
+
+    def joint(topic: str) -> tuple[list[FloatArray], tuple[str, ...]] | None:
+        msgs = by_topic.get(topic)
+        if not msgs or types.get(topic) != _JOINT_STATE:
+            return None
+        ns, arrays, names = decode_joint_states(msgs)
+        stamps_by_topic[topic] = ns
+        return [_place(base, ns, a) for a in arrays], names
+
+    def column(arrays: FloatArray, j: int) -> FloatArray:
+        return arrays[:, j].copy() if arrays.shape[1] > j else np.full(base.size, np.nan)
+
+    nan = np.full(base.size, np.nan)
+    pos, vel, eff = (_place(base, truth_ns, a) for a in (t_pos, t_vel, t_eff))
+    hall = joint("/ehb/sensors/hall")
+    push = joint("/ehb/sensors/push_rod")
+    command = joint("/ehb/command")
+    state_msgs = joint("/ehb/controller/state")
+    ref_ns, ref_arrays, _ = decode_trajectories(by_topic["/ehb/reference"])
+    stamps_by_topic["/ehb/reference"] = ref_ns
+    ref_p, ref_v, ref_a, ref_e = (_place(base, ref_ns, a) for a in ref_arrays)
+    state = {}
+    if state_msgs is not None:
+        (s_pos, _, _), names = state_msgs
+        state = {name: column(s_pos, j) for j, name in enumerate(names)}
+    return RunData(
+        path=path, stamp_ns=base, t=base / 1e9,
+        x1=column(pos, 0), x2=column(vel, 0), x3=column(pos, 1), x4=column(vel, 1),
+        D=column(eff, 0), u_applied=column(eff, 1),
+        hall=column(hall[0][0], 0) if hall else nan.copy(),
+        push_rod=column(push[0][0], 0) if push else nan.copy(),
+        duty=column(push[0][0], 1) if push else nan.copy(),
+        x_d=column(ref_p, 0), x_d1=column(ref_v, 0), x_d2=column(ref_a, 0),
+        x_d3=column(ref_e, 0), x_d4=column(ref_e, 1), r=column(ref_e, 2),
+        u_command=column(command[0][2], 0) if command else nan.copy(),
+        state=state,
+        diagnostics=_diagnostics(by_topic.get("/diagnostics", [])),
+        topic_stamps_ns=stamps_by_topic,
+        message_counts={topic: len(msgs) for topic, msgs in by_topic.items()},
+        meta=_read_meta(path),
+    )
+
+
+def read_benchmark(bag_dir: str | Path, *, repeat: int = 3, echo: bool = True) -> dict[str, float]:
+    """Messages per second of :func:`read_run` against rosbags' raw iteration of the same bag.
+
+    Parameters
+    ----------
+    bag_dir : str or Path
+        The bag.
+    repeat : int, keyword-only
+        Timed repetitions of each; the best is kept.
+    echo : bool, keyword-only
+        Print one line with the figures.
+
+    Returns
+    -------
+    dict
+        ``messages``, ``read_run_s``, ``read_run_msg_per_s``, ``raw_iteration_s``,
+        ``raw_iteration_msg_per_s``, ``deserialize_msg_per_s`` (rosbags' ``deserialize_cdr`` of the
+        JointState/JointTrajectory messages, for comparison).
+    """
+    from rosbags.highlevel import AnyReader
+
+    path = Path(bag_dir)
+    _check_bag_path(path)
+    best_read = best_raw = best_deser = math.inf
+    messages = 0
+    for _ in range(max(1, repeat)):
+        start = time.perf_counter()
+        data = read_run(path)
+        best_read = min(best_read, time.perf_counter() - start)
+        messages = data.message_total
+        start = time.perf_counter()
+        with AnyReader([path], default_typestore=_typestore()) as reader:
+            count = sum(1 for _ in reader.messages())
+        best_raw = min(best_raw, time.perf_counter() - start)
+    store = _typestore()
+    with AnyReader([path], default_typestore=store) as reader:
+        raws = [(c.msgtype, d) for c, _, d in reader.messages()
+                if c.msgtype in (_JOINT_STATE, _TRAJECTORY)]
+    start = time.perf_counter()
+    for msgtype, raw in raws:
+        store.deserialize_cdr(raw, msgtype)
+    best_deser = time.perf_counter() - start
+    result = {
+        "messages": float(messages), "read_run_s": best_read, "read_run_msg_per_s": messages / best_read,
+        "raw_iteration_s": best_raw, "raw_iteration_msg_per_s": count / best_raw,
+        "deserialize_msg_per_s": len(raws) / best_deser if best_deser > 0 else math.inf,
+    }
+    if echo:
+        print(f"{path}: {messages} messages; read_run {result['read_run_msg_per_s']:,.0f} msg/s "
+              f"({best_read * 1e3:.1f} ms), rosbags raw iteration {result['raw_iteration_msg_per_s']:,.0f} "
+              f"msg/s ({best_raw * 1e3:.1f} ms), rosbags deserialize_cdr "
+              f"{result['deserialize_msg_per_s']:,.0f} msg/s")
+    return result
