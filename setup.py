@@ -27,6 +27,7 @@ ROS_EXECUTABLES = {
     "plant": "ehb_hil.nodes.plant_node:main",
     "controller": "ehb_hil.nodes.controller_node:main",
     "reference": "ehb_hil.nodes.reference_node:main",
+    "recorder": "ehb_hil.nodes.recorder_node:main",
 }
 
 # setuptools.build_meta (pip install ., pip install -e ., pip wheel) runs setup.py with the setuptools

@@ -207,6 +207,7 @@ NODES = {
     "plant": "ehb_hil.nodes.plant_node",
     "controller": "ehb_hil.nodes.controller_node",
     "reference": "ehb_hil.nodes.reference_node",
+    "recorder": "ehb_hil.nodes.recorder_node",
 }
 
 
@@ -249,10 +250,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _run_node(argv[0], argv[1:])
     if argv and argv[0] in TOOLS:
         return _run_tool(argv[0], argv[1:])
-    usage = ("usage: ehb-hil {" + ",".join([*COMMANDS, *TOOLS, *NODES]) + "} ...\n\n"
+    if argv and argv[0] == "bag":
+        if len(argv) > 1 and argv[1] == "repair":
+            from ehb_hil.bag.repair import main as repair_main
+
+            return repair_main(argv[2:])
+        print("usage: ehb-hil bag repair BAG [--force]", file=sys.stderr)
+        return EXIT_USAGE
+    usage = ("usage: ehb-hil {" + ",".join([*COMMANDS, *TOOLS, "bag", *NODES]) + "} ...\n\n"
              + __doc__.strip().splitlines()[0] + "\n\ncommands:\n"
              + "\n".join(f"  {n:<12}{COMMANDS[n][0]('').description.split('.')[0]}" for n in COMMANDS)
              + "\n" + "\n".join(f"  {n:<12}{TOOLS[n][2]}" for n in TOOLS)
+             + "\n  bag repair  rebuild a readable bag and metadata.yaml from what a killed recorder left"
              + "\n" + "\n".join(f"  {n:<12}the {n} node (ROS 2; arguments: --ros-args ...)" for n in NODES))
     if argv and argv[0] in ("-h", "--help"):
         print(usage)

@@ -1,0 +1,313 @@
+"""The ``recorder`` node: every rig topic into a Jazzy rosbag2 (MCAP) bag, exact CDR bytes, crash tolerant.
+
+ROS parameters (its own, not in the schema):
+
+``output`` (string, required)
+    Bag directory to create; an existing one is refused unless ``force``.
+``topics`` (string array)
+    Topics to record; default :data:`ehb_hil.bag.DEFAULT_TOPICS`. Any other ``/ehb/**`` topic that
+    appears in the graph is added (the graph is checked every second).
+``force`` (bool, default false)
+    Replace an existing ``output``.
+``test_name``, ``clock_mode`` (string)
+    Run metadata stored in ``run.yaml`` and the MCAP metadata.
+``flush_period`` (double, s, default 0.2)
+    Longest time between flushes of the MCAP file: a SIGKILL loses about this much.
+
+Subscriptions are ``raw=True`` (the exact wire bytes are stored), reliable, volatile, keep-last
+10,000 deep so that lockstep bursts are queued by the middleware rather than lost. The log time is
+the receive time (wall clock, ns since the epoch: rosbag2's convention); each message's header keeps
+its sample time. SIGINT/SIGTERM close the bag cleanly (``metadata.yaml``, ``run.yaml``, MCAP summary)
+and print the per-topic counts; after a SIGKILL, ``ehb-hil bag repair`` rebuilds the bag.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import struct
+import subprocess
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Sequence
+
+import yaml
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+
+from ehb_hil.bag import BagError, DEFAULT_TOPICS, DISCOVERED_PREFIX, RUN_METADATA_FILE, TRUTH_TOPIC
+from ehb_hil.bag.writer import BagWriter, TopicRecord, dump_offered_qos, qos_profile_dict
+from ehb_hil.nodes.common import RIG_QOS, StartupError, run_node
+
+__all__ = ["RecorderNode", "RECORDER_QOS", "KNOWN_TYPES", "truth_drops", "main"]
+
+#: Reliable like the rig, but deep: the middleware queues a burst while the callbacks catch up.
+RECORDER_QOS = QoSProfile(history=RIG_QOS.history, depth=10_000, reliability=RIG_QOS.reliability,
+                          durability=RIG_QOS.durability)
+#: Types of the README's topics: these are subscribed at once, before their publishers exist.
+KNOWN_TYPES: dict[str, str] = {
+    "/ehb/reference": "trajectory_msgs/msg/JointTrajectory",
+    "/ehb/sensors/hall": "sensor_msgs/msg/JointState",
+    "/ehb/sensors/push_rod": "sensor_msgs/msg/JointState",
+    "/ehb/command": "sensor_msgs/msg/JointState",
+    "/ehb/truth": "sensor_msgs/msg/JointState",
+    "/ehb/controller/state": "sensor_msgs/msg/JointState",
+    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+    "/clock": "rosgraph_msgs/msg/Clock",
+}
+DISCOVERY_PERIOD = 1.0  # s
+
+
+def _message_class(msgtype: str) -> type:
+    package, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{package}.{kind}"), name)
+
+
+def header_stamp_ns(data: bytes) -> int | None:
+    """``header.stamp`` (ns) of a CDR message that starts with a std_msgs/Header (little endian)."""
+    if len(data) < 12 or data[1] not in (0, 1):
+        return None
+    fmt = "<iI" if data[1] == 1 else ">iI"
+    sec, nanosec = struct.unpack_from(fmt, data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+def truth_drops(stamps: Sequence[int]) -> dict[str, Any]:
+    """Gaps in a sequence of stamps of one-per-period samples (ns).
+
+    The period is the smallest positive step; a step longer than 1.5 periods is a gap.
+
+    Returns
+    -------
+    dict
+        ``period_s``, ``samples``, ``gaps`` (count), ``missing`` (samples the gaps hold),
+        ``first_gaps`` (up to 10 [from_s, to_s] pairs), ``out_of_order`` (steps ≤ 0).
+    """
+    steps = [b - a for a, b in zip(stamps, stamps[1:])]
+    positive = [s for s in steps if s > 0]
+    period = min(positive) if positive else 0
+    gaps = [(a, b) for a, b in zip(stamps, stamps[1:]) if period and b - a > 1.5 * period]
+    missing = sum(round((b - a) / period) - 1 for a, b in gaps) if period else 0
+    return {"period_s": period * 1e-9, "samples": len(stamps), "gaps": len(gaps), "missing": int(missing),
+            "first_gaps": [[a * 1e-9, b * 1e-9] for a, b in gaps[:10]],
+            "out_of_order": sum(1 for s in steps if s <= 0)}
+
+
+def git_revision() -> str | None:
+    """The checkout's ``git describe --always --dirty`` (None outside a git checkout)."""
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=5, check=False)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
+def _wall_iso(seconds: float) -> str:
+    return datetime.fromtimestamp(seconds, tz=timezone.utc).isoformat(timespec="milliseconds")
+
+
+class RecorderNode(Node):
+    """Record topics into a bag (see the module docstring for the parameters).
+
+    Raises
+    ------
+    StartupError
+        ``output`` is missing or exists (without ``force``), or a parameter is bad.
+    """
+
+    def __init__(self) -> None:
+        super().__init__("recorder")
+        try:
+            output, topics, force, flush_period = self._declare_parameters()
+        except (InvalidParameterTypeException, InvalidParameterValueException, ParameterException) as exc:
+            raise StartupError("recorder: " + " ".join(str(exc).split())) from None
+        if not output:
+            raise StartupError("recorder.output: required (the bag directory to create)")
+        if not flush_period > 0:
+            raise StartupError(f"recorder.flush_period: expected a float > 0 (s), got {flush_period}")
+        bad = [t for t in topics if not t.startswith("/")]
+        if bad:
+            raise StartupError(f"recorder.topics: expected absolute topic names, got {bad}")
+        self.requested = list(dict.fromkeys(topics))
+        try:
+            self.writer = BagWriter(output, force=bool(force), flush_period=float(flush_period),
+                                    custom_data={"test_name": self.test_name, "clock_mode": self.clock_mode})
+        except BagError as exc:
+            raise StartupError(f"recorder.output: {exc}") from None
+        self.start_wall = time.time()
+        self.git_revision = git_revision()
+        self._recorded: dict[str, Any] = {}
+        self._truth_stamps: list[int] = []
+        self._closed = False
+        # /diagnostics last: a publisher that delivered one knows the earlier subscriptions (test_nodes.Probe).
+        order = sorted(self.requested, key=lambda t: t == "/diagnostics")
+        for topic in order:
+            if topic in KNOWN_TYPES:
+                self._subscribe(topic, KNOWN_TYPES[topic])
+        self._write_run_yaml("recording")
+        self._discover()
+        self.create_timer(DISCOVERY_PERIOD, self._discover)
+        self.create_timer(self.writer.flush_period / 2, self.writer.flush_if_due)
+        self.get_logger().info(f"recording {len(self._recorded)} topic(s) to {self.writer.path}")
+
+    def _declare_parameters(self) -> tuple[str, list[str], bool, float]:
+        """Declare the recorder's own parameters; returns (output, topics, force, flush_period in s)."""
+        string = ParameterDescriptor(type=ParameterType.PARAMETER_STRING)
+        output = self.declare_parameter("output", "", string).value
+        topics = self.declare_parameter(
+            "topics", list(DEFAULT_TOPICS),
+            ParameterDescriptor(type=ParameterType.PARAMETER_STRING_ARRAY)).value
+        force = self.declare_parameter("force", False, ParameterDescriptor(type=ParameterType.PARAMETER_BOOL)).value
+        self.test_name = str(self.declare_parameter("test_name", "", string).value)
+        self.clock_mode = str(self.declare_parameter("clock_mode", "lockstep", string).value)
+        flush_period = self.declare_parameter(  # an int (-p flush_period:=1) is fine too
+            "flush_period", 0.2, ParameterDescriptor(dynamic_typing=True)).value
+        if isinstance(flush_period, bool) or not isinstance(flush_period, (int, float)):
+            raise StartupError(f"recorder.flush_period: expected a float > 0 (s), got {flush_period!r}")
+        return str(output), list(topics), bool(force), float(flush_period)
+
+    # ----------------------------------------------------------------------- subscriptions
+    def _subscribe(self, topic: str, msgtype: str) -> None:
+        try:
+            msg_class = _message_class(msgtype)
+            record = self.writer.add_topic(topic, msgtype)
+        except (ImportError, AttributeError, ValueError, BagError) as exc:
+            self.get_logger().warning(f"cannot record {topic} ({msgtype}): {exc}")
+            self._recorded[topic] = None
+            return
+        state = {"first": True}
+        write = self.writer.write
+        now_ns = time.time_ns
+        truth = self._truth_stamps if topic == TRUTH_TOPIC else None
+
+        def on_message(data: bytes) -> None:
+            if state["first"]:
+                state["first"] = False
+                self._update_qos(record)
+            write(record, now_ns(), data)
+            if truth is not None:
+                stamp = header_stamp_ns(data)
+                if stamp is not None:
+                    truth.append(stamp)
+
+        def on_matched(info: Any) -> None:
+            self.get_logger().info(f"{topic}: {info.current_count} publisher(s) matched")
+
+        self._recorded[topic] = self.create_subscription(
+            msg_class, topic, on_message, RECORDER_QOS, raw=True,
+            event_callbacks=SubscriptionEventCallbacks(matched=on_matched))
+
+    def _update_qos(self, record: TopicRecord) -> None:
+        """Store the QoS the topic's publishers offer (as rosbag2 does), once they are known."""
+        try:
+            infos = self.get_publishers_info_by_topic(record.name)
+        except Exception:  # a graph query during shutdown
+            return
+        if infos:
+            record.offered_qos = dump_offered_qos([qos_profile_dict(i.qos_profile) for i in infos])
+
+    def _discover(self) -> None:
+        """Subscribe to requested topics of unknown type and to new ``/ehb/**`` topics, once they exist."""
+        try:
+            graph = self.get_topic_names_and_types()
+        except Exception:
+            return
+        for topic, types in graph:
+            if topic in self._recorded or not types:
+                continue
+            if topic in self.requested or topic.startswith(DISCOVERED_PREFIX):
+                if len(types) > 1:
+                    self.get_logger().warning(f"{topic} has several types {types}: recording {types[0]}")
+                self._subscribe(topic, types[0])
+                self.get_logger().info(f"recording {topic} ({types[0]}) found in the graph")
+
+    def _drain(self, limit: int = 1_000_000) -> int:
+        """Write what the middleware still queues for the subscriptions (the executor no longer runs).
+
+        Returns
+        -------
+        int
+            Messages taken.
+        """
+        taken = 0
+        for subscription in self._recorded.values():
+            if subscription is None:
+                continue
+            try:
+                with subscription.handle:
+                    while taken < limit:
+                        got = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+                        if got is None:
+                            break
+                        subscription.callback(got[0])
+                        taken += 1
+            except Exception as exc:  # the context is going away: keep what was written
+                self.get_logger().warning(f"draining {subscription.topic_name} at close: {exc}")
+        return taken
+
+    # ----------------------------------------------------------------------- end
+    def run_metadata(self, status: str) -> dict[str, Any]:
+        """What ``run.yaml`` holds: test, clock mode, git revision, wall times, counts, drops."""
+        end = time.time()
+        return {
+            "status": status,
+            "test_name": self.test_name,
+            "clock_mode": self.clock_mode,
+            "git_revision": self.git_revision,
+            "start_wall_time": _wall_iso(self.start_wall),
+            "end_wall_time": None if status == "recording" else _wall_iso(end),
+            "duration_wall_s": None if status == "recording" else round(end - self.start_wall, 3),
+            "bag": self.writer.file_name,
+            "message_counts": self.writer.counts,
+            "truth_drops": truth_drops(self._truth_stamps) if status != "recording" else None,
+            "pid": os.getpid(),
+        }
+
+    def _write_run_yaml(self, status: str) -> dict[str, Any]:
+        meta = self.run_metadata(status)
+        path = self.writer.path / RUN_METADATA_FILE
+        tmp = path.with_suffix(".yaml.tmp")
+        tmp.write_text(yaml.safe_dump(meta, sort_keys=False), encoding="utf-8")
+        tmp.replace(path)
+        return meta
+
+    def close(self) -> None:
+        """Finish the bag (called by :func:`run_node` on SIGINT/SIGTERM) and print the counts."""
+        if self._closed:
+            return
+        self._closed = True
+        drained = self._drain()
+        if drained:
+            self.get_logger().info(f"{drained} queued message(s) written at close")
+        for record in self.writer.topics.values():
+            if not record.offered_qos:
+                self._update_qos(record)
+        meta = self.run_metadata("complete")
+        # MCAP metadata values are strings: JSON for the non-string ones.
+        mcap_meta = {"ehb_hil_run": {k: v if isinstance(v, str) else json.dumps(v) for k, v in meta.items()}}
+        try:
+            self.writer.close(metadata=mcap_meta)
+        except BagError as exc:
+            self.get_logger().error(str(exc))
+        self._write_run_yaml("complete")
+        drops = meta["truth_drops"]
+        counts = ", ".join(f"{t} {n}" for t, n in meta["message_counts"].items())
+        summary = (f"bag {self.writer.path} closed: {sum(meta['message_counts'].values())} messages ({counts}); "
+                   f"{TRUTH_TOPIC}: {drops['gaps']} gap(s), {drops['missing']} missing")
+        self.get_logger().info(summary)
+        print(summary, flush=True)
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """``ehb-hil recorder --ros-args -p output:=BAG [-p force:=true] ...``; exit status 2 for a bad parameter."""
+    return run_node(RecorderNode, args, prog="recorder")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,409 @@
+"""The recorder and bag repair: real bags written into tmp_path and read back by rosbags and mcap.
+
+The ROS tests run the real nodes (plant, reference, controller in lockstep, and the recorder) as
+processes over Fast DDS through :class:`ehb_hil.rig_processes.Rig`, on a reserved domain, and compare
+the bag with what a probe in this process received. Every wait is a condition with a timeout.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import time
+from collections.abc import Callable, Iterator
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import pytest
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rclpy.experimental import EventsExecutor
+from rclpy.qos import QoSProfile
+from rclpy.serialization import serialize_message
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from ehb_hil.bag import DEFAULT_TOPICS, BagError
+from ehb_hil.bag.repair import main as repair_main
+from ehb_hil.bag.repair import repair
+from ehb_hil.bag.writer import BagWriter
+from ehb_hil.nodes.common import RIG_QOS, TOPIC_DIAGNOSTICS, TOPIC_TRUTH, joint_state, stamp_from_ns
+from ehb_hil.nodes.recorder_node import header_stamp_ns, truth_drops
+from ehb_hil.rig_processes import NodeSpec, Rig, module_command, probe_context, reserve_domain_id
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+PROBE_QOS = QoSProfile(history=RIG_QOS.history, depth=10_000, reliability=RIG_QOS.reliability,
+                       durability=RIG_QOS.durability)
+GRAPH_TIMEOUT = 30.0
+LOCKSTEP_RUN = 2.25  # s: the 2 rad half-sine shortened to 2 s after the 0.25 s lead-in
+LOCKSTEP_STEPS = 2250
+KILL_AFTER = 1500  # truth samples seen by the probe before the recorder is killed
+LOCKSTEP_CONFIG = {"plant": {"run_duration": LOCKSTEP_RUN}, "reference": {"duration": LOCKSTEP_RUN - 0.25}}
+EPOCH_2023 = 1_700_000_000_000_000_000  # ns
+
+
+# --------------------------------------------------------------------------- helpers
+def read_rosbags(bag: Path) -> dict[str, list[tuple[int, bytes, Any]]]:
+    """topic -> [(log time, raw bytes, rosbags message)] read with rosbags' AnyReader."""
+    out: dict[str, list[tuple[int, bytes, Any]]] = {}
+    with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+        for connection, timestamp, raw in reader.messages():
+            out.setdefault(connection.topic, []).append(
+                (timestamp, bytes(raw), reader.deserialize(raw, connection.msgtype)))
+    return out
+
+
+def read_mcap(bag: Path) -> dict[str, list[tuple[int, bytes, Any]]]:
+    """topic -> [(log time, raw bytes, decoded message)] read with mcap + mcap_ros2's decoder."""
+    (path,) = bag.glob("*.mcap")
+    out: dict[str, list[tuple[int, bytes, Any]]] = {}
+    with open(path, "rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for _, channel, message, decoded in reader.iter_decoded_messages(log_time_order=False):
+            out.setdefault(channel.topic, []).append((message.log_time, message.data, decoded))
+    return out
+
+
+def same_floats(a: Any, b: Any) -> bool:
+    a, b = list(a), list(b)
+    return len(a) == len(b) and all(x == y or (math.isnan(x) and math.isnan(y)) for x, y in zip(a, b))
+
+
+def same_joint_state(a: Any, b: Any) -> bool:
+    return ((a.header.stamp.sec, a.header.stamp.nanosec) == (b.header.stamp.sec, b.header.stamp.nanosec)
+            and list(a.name) == list(b.name) and same_floats(a.position, b.position)
+            and same_floats(a.velocity, b.velocity) and same_floats(a.effort, b.effort))
+
+
+def bag_metadata(bag: Path) -> dict[str, Any]:
+    return yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+
+
+def metadata_counts(bag: Path) -> dict[str, int]:
+    return {t["topic_metadata"]["name"]: t["message_count"] for t in bag_metadata(bag)["topics_with_message_count"]}
+
+
+@lru_cache(maxsize=None)
+def truth_message(k: int) -> bytes:
+    """Raw CDR of a /ehb/truth-like JointState stamped k ms (cached: rclpy leaves junk in CDR padding)."""
+    return serialize_message(joint_state(stamp_from_ns(k * 1_000_000), ["driven_gear", "drive_gear"],
+                                         [k * 1e-3, -k * 1e-3], [1.0, 2.0], [0.5, float(k)]))
+
+
+class Probe:
+    """A node of this process: raw subscriptions with receipt times, and publishers."""
+
+    def __init__(self, context: Any, topics: dict[str, type]) -> None:
+        self.node = rclpy.create_node("probe", context=context, start_parameter_services=False,
+                                      enable_rosout=False)
+        self.messages: dict[str, list[tuple[float, bytes]]] = {t: [] for t in topics}
+        for topic, msg_type in topics.items():
+            box = self.messages[topic]
+            self.node.create_subscription(msg_type, topic, lambda m, box=box: box.append((time.monotonic(), m)),
+                                          PROBE_QOS, raw=True)
+        self.executor = EventsExecutor(context=context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, condition: Callable[[], bool], timeout: float, what: str, *rigs: Rig) -> None:
+        deadline = time.monotonic() + timeout
+        while not condition():
+            if time.monotonic() > deadline:
+                pytest.fail(f"timed out after {timeout:g} s waiting for {what}\n"
+                            + "\n".join(r.describe() for r in rigs))
+            for rig in rigs:
+                dead = [p for p in rig.processes.values() if not p.alive]
+                if dead:
+                    pytest.fail(f"{dead[0].name} exited ({dead[0].returncode}) waiting for {what}\n{rig.describe()}")
+            end = time.monotonic() + 0.02
+            while time.monotonic() < end:
+                self.executor.spin_once(timeout_sec=0.01)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+def recorder_spec(bag: Path, **parameters: Any) -> NodeSpec:
+    return NodeSpec("recorder", command=module_command("ehb_hil.nodes.recorder_node"),
+                    parameters={"output": str(bag), **parameters})
+
+
+def matched(rig: Rig, *topics: str) -> Callable[[], bool]:
+    """Whether the recorder logged a matched publisher on each topic."""
+    def check() -> bool:
+        text = rig["recorder"].tail(200)
+        return all(f"{t}: 1 publisher(s) matched" in text for t in topics)
+    return check
+
+
+def wait_file_quiet(path: Path, quiet: float = 0.6, timeout: float = 10.0) -> None:
+    """Until the file stopped growing for ``quiet`` s (the recorder drained its queue and flushed)."""
+    deadline = time.monotonic() + timeout
+    size, since = -1, time.monotonic()
+    while time.monotonic() < deadline:
+        now_size = path.stat().st_size
+        if now_size != size:
+            size, since = now_size, time.monotonic()
+        elif time.monotonic() - since >= quiet:
+            return
+        time.sleep(0.05)
+
+
+@pytest.fixture
+def domain() -> Iterator[int]:
+    with reserve_domain_id() as domain_id:
+        yield domain_id
+
+
+# --------------------------------------------------------------------------- without ROS
+def test_writer_bag_reads_back_identically_with_rosbags_and_mcap(tmp_path: Path) -> None:
+    bag = tmp_path / "bag"
+    clock = serialize_message(Clock(clock=stamp_from_ns(1_234_000_000)))
+    with BagWriter(bag, flush_period=0.05) as writer:
+        truth = writer.add_topic(TOPIC_TRUTH, "sensor_msgs/msg/JointState")
+        clk = writer.add_topic("/clock", "rosgraph_msgs/msg/Clock")
+        writer.add_topic(TOPIC_DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray")  # none written
+        for k in range(500):
+            writer.write(truth, EPOCH_2023 + k * 1000, truth_message(k))
+        writer.write(clk, EPOCH_2023 + 10**6, clock)
+    meta = bag_metadata(bag)
+    assert meta["version"] == 8 and meta["storage_identifier"] == "mcap" and meta["message_count"] == 501
+    assert metadata_counts(bag) == {TOPIC_TRUTH: 500, "/clock": 1, TOPIC_DIAGNOSTICS: 0}
+    assert meta["starting_time"]["nanoseconds_since_epoch"] == EPOCH_2023
+    assert meta["duration"]["nanoseconds"] == 10**6
+
+    ours, theirs = read_rosbags(bag), read_mcap(bag)
+    assert [r for _, r, _ in ours[TOPIC_TRUTH]] == [truth_message(k) for k in range(500)]
+    assert [r for _, r, _ in theirs[TOPIC_TRUTH]] == [r for _, r, _ in ours[TOPIC_TRUTH]]
+    assert all(same_joint_state(a, b) for (_, _, a), (_, _, b) in zip(ours[TOPIC_TRUTH], theirs[TOPIC_TRUTH]))
+    assert ours[TOPIC_TRUTH][7][2].effort[1] == 7.0 and theirs["/clock"][0][2].clock.sec == 1
+    with open(next(bag.glob("*.mcap")), "rb") as stream:
+        reader = make_reader(stream)
+        schemas = {s.name: s for s in reader.get_summary().schemas.values()}
+        assert schemas["sensor_msgs/msg/JointState"].encoding == "ros2msg"
+        assert b"MSG: std_msgs/Header" in schemas["sensor_msgs/msg/JointState"].data
+        assert {m.name for m in reader.iter_metadata()} == {"rosbag2"}
+
+
+def test_writer_refuses_an_existing_bag_unless_forced(tmp_path: Path) -> None:
+    bag = tmp_path / "bag"
+    with BagWriter(bag) as writer:
+        writer.write(writer.add_topic(TOPIC_TRUTH, "sensor_msgs/msg/JointState"), EPOCH_2023, truth_message(0))
+    with pytest.raises(BagError, match="already exists"):
+        BagWriter(bag)
+    assert metadata_counts(bag) == {TOPIC_TRUTH: 1}, "a refused writer must not touch the bag"
+    with BagWriter(bag, force=True) as writer:
+        writer.add_topic("/clock", "rosgraph_msgs/msg/Clock")
+    assert metadata_counts(bag) == {"/clock": 0}
+    with pytest.raises(BagError, match="no message definition"):
+        with BagWriter(tmp_path / "other") as writer:
+            writer.add_topic("/x", "nonexistent_msgs/msg/Nothing")
+
+
+def test_repair_recovers_every_flushed_message_of_a_cut_file(tmp_path: Path) -> None:
+    bag = tmp_path / "bag"
+    writer = BagWriter(bag, flush_period=1e3)
+    truth = writer.add_topic(TOPIC_TRUTH, "sensor_msgs/msg/JointState")
+    for k in range(3000):
+        writer.write(truth, EPOCH_2023 + k * 10**6, truth_message(k))
+        if k == 1999:
+            writer.flush()
+    # What a SIGKILL right now leaves: the file as the OS has it (the open chunk is in memory), cut
+    # a few bytes further into the middle of a record for good measure.
+    path = next(bag.glob("*.mcap"))
+    cut = path.read_bytes()
+    path.write_bytes(cut[:-3] if len(cut) % 2 else cut[:-5])
+    writer._stream.close()  # abandon it
+
+    report = repair(bag)
+    assert report.repaired and report.truncated_path == path.with_name(path.name + ".truncated")
+    assert report.truncated_path.exists() and report.cut_reason
+    recovered = read_rosbags(bag)[TOPIC_TRUTH]
+    stamps = [header_stamp_ns(raw) for _, raw, _ in recovered]
+    # Everything of complete chunks: at least up to the explicit flush, all in order, none twice.
+    assert len(recovered) >= 2000 and stamps == [k * 10**6 for k in range(len(recovered))]
+    assert [raw for _, raw, _ in recovered] == [truth_message(k) for k in range(len(recovered))]
+    assert report.counts == {TOPIC_TRUTH: len(recovered)} == metadata_counts(bag)
+    assert len(read_mcap(bag)[TOPIC_TRUTH]) == len(recovered)
+
+    # Again: the bag is now complete; a repair without --force changes nothing.
+    again = repair(bag)
+    assert not again.repaired and again.counts == report.counts
+    forced = repair(bag, force=True)  # rebuilds from the kept original
+    assert forced.repaired and forced.counts == report.counts and report.truncated_path.exists()
+
+
+def test_repair_command_line_errors_are_one_line_with_status_2(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    assert repair_main([str(tmp_path / "missing")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not a bag directory" in err and "Traceback" not in err
+    (tmp_path / "empty").mkdir()
+    assert repair_main([str(tmp_path / "empty")]) == 2
+    assert "expected one .mcap file" in capsys.readouterr().err
+
+
+def test_truth_drops_finds_gaps() -> None:
+    ms = 1_000_000
+    assert truth_drops([k * ms for k in range(100)])["gaps"] == 0
+    drops = truth_drops([0, ms, 2 * ms, 6 * ms, 7 * ms, 9 * ms])
+    assert (drops["gaps"], drops["missing"]) == (2, 4) and drops["period_s"] == pytest.approx(1e-3)
+    assert drops["first_gaps"][0] == pytest.approx([0.002, 0.006])
+
+
+# --------------------------------------------------------------------------- the node's user errors
+def test_recorder_refuses_an_existing_output_and_a_missing_one(tmp_path: Path, domain: int) -> None:
+    existing = tmp_path / "bag"
+    existing.mkdir()
+    (existing / "keep").write_text("x")
+    with Rig([recorder_spec(existing)], run_dir=tmp_path / "run1", domain_id=domain) as rig:
+        code = rig["recorder"].wait(20)
+    err = rig["recorder"].tail(5)
+    assert code == 2, rig.describe()
+    assert "already exists" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert (existing / "keep").exists()
+    with Rig([NodeSpec("recorder", command=module_command("ehb_hil.nodes.recorder_node"))],
+             run_dir=tmp_path / "run2", domain_id=domain) as rig:
+        assert rig["recorder"].wait(20) == 2
+    assert "output: required" in rig["recorder"].tail(5)
+    with Rig([recorder_spec(tmp_path / "new", force="yes")], run_dir=tmp_path / "run3", domain_id=domain) as rig:
+        assert rig["recorder"].wait(20) == 2
+    err = rig["recorder"].tail(5)
+    assert "force" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "new").exists()
+
+
+# --------------------------------------------------------------------------- live rig
+def test_lockstep_bag_holds_exactly_what_was_published(tmp_path: Path, domain: int) -> None:
+    """Recorder + plant + reference + controller in lockstep, stopped with SIGINT: a complete bag."""
+    bag = tmp_path / "bag"
+    with probe_context(domain) as context:
+        probe = Probe(context, {TOPIC_TRUTH: JointState, TOPIC_DIAGNOSTICS: DiagnosticArray})
+        try:
+            with Rig([recorder_spec(bag, test_name="lockstep_bag")], run_dir=tmp_path / "rec",
+                     domain_id=domain, stop_timeout=5.0) as recording:
+                probe.spin_until(lambda: "recording" in recording["recorder"].tail(20), GRAPH_TIMEOUT,
+                                 "the recorder's subscriptions", recording)
+                with Rig([NodeSpec(n, parameters=LOCKSTEP_CONFIG.get(n, {})) for n in ("plant", "reference")],
+                         run_dir=tmp_path / "rig", domain_id=domain) as rig:
+                    probe.spin_until(lambda: len(probe.messages[TOPIC_DIAGNOSTICS]) >= 2
+                                     and matched(recording, TOPIC_TRUTH, "/ehb/reference", "/ehb/sensors/hall",
+                                                 "/ehb/sensors/push_rod", "/clock")(),
+                                     GRAPH_TIMEOUT, "the plant and reference matched by the recorder", rig, recording)
+                    rig.start_node(NodeSpec("controller"))
+                    probe.spin_until(lambda: len(probe.messages[TOPIC_TRUTH]) >= LOCKSTEP_STEPS, GRAPH_TIMEOUT + 30,
+                                     f"{LOCKSTEP_STEPS} truth samples", rig, recording)
+                    cpu = recording["recorder"].cpu_seconds()
+                # No waiting for the recorder: at SIGINT it writes what the middleware still queues.
+                recorder_code = recording["recorder"].stop(signal.SIGINT, 5.0)
+        finally:
+            probe.close()
+    assert recorder_code == 0, recording.describe()
+    print(f"\nrecorder CPU {cpu:.2f} s for the whole run; "
+          + recording["recorder"].tail(3).splitlines()[-1].split("]: ")[-1])
+
+    ours, theirs = read_rosbags(bag), read_mcap(bag)
+    published = [raw for _, raw in probe.messages[TOPIC_TRUTH]]
+    recorded = [raw for _, raw, _ in ours[TOPIC_TRUTH]]
+    assert recorded == published, "the bag's /ehb/truth must be the exact bytes published"
+    stamps = [header_stamp_ns(raw) for raw in recorded]
+    assert stamps == [k * 1_000_000 for k in range(LOCKSTEP_STEPS)], "gap-free from 0 to the plant's last step"
+
+    counts = metadata_counts(bag)
+    assert set(DEFAULT_TOPICS) <= set(counts)
+    assert counts == {t: len(ours.get(t, [])) for t in counts} == {t: len(theirs.get(t, [])) for t in counts}
+    assert counts["/ehb/reference"] >= LOCKSTEP_STEPS and counts["/ehb/sensors/hall"] >= LOCKSTEP_STEPS
+    # The controller starts last and the plant steps as soon as *it* has matched the controller: the
+    # recorder discovers the controller in parallel, so its first commands may come before that match.
+    assert counts["/ehb/command"] >= 0.9 * LOCKSTEP_STEPS and counts["/ehb/controller/state"] >= 0.9 * LOCKSTEP_STEPS, (
+        f"recorder matched the controller late: {counts}")
+    assert counts["/clock"] >= LOCKSTEP_STEPS and counts[TOPIC_DIAGNOSTICS] >= 3
+    for topic in counts:  # the two readers agree, message by message
+        assert [(t, r) for t, r, _ in ours.get(topic, [])] == [(t, r) for t, r, _ in theirs.get(topic, [])], topic
+    for topic in ("/ehb/truth", "/ehb/command", "/ehb/sensors/hall", "/ehb/controller/state"):
+        assert all(same_joint_state(a, b) for (_, _, a), (_, _, b) in zip(ours[topic], theirs[topic])), topic
+    log_times = [t for t, _, _ in ours[TOPIC_TRUTH]]
+    assert log_times == sorted(log_times) and abs(log_times[0] * 1e-9 - time.time()) < 300, "receive time"
+
+    qos = yaml.safe_load(next(t for t in bag_metadata(bag)["topics_with_message_count"]
+                              if t["topic_metadata"]["name"] == TOPIC_TRUTH)["topic_metadata"]["offered_qos_profiles"])
+    assert qos[0]["reliability"] == 1 and qos[0]["durability"] == 2, qos  # reliable, volatile (rmw enums)
+    with open(next(bag.glob("*.mcap")), "rb") as stream:
+        records = {m.name: m.metadata for m in make_reader(stream).iter_metadata()}
+    assert records["ehb_hil_run"]["test_name"] == "lockstep_bag" and "rosbag2" in records
+    assert json.loads(records["ehb_hil_run"]["message_counts"]) == counts
+    run = yaml.safe_load((bag / "run.yaml").read_text())
+    assert run["status"] == "complete" and run["test_name"] == "lockstep_bag" and run["clock_mode"] == "lockstep"
+    assert run["message_counts"] == counts and run["truth_drops"]["gaps"] == 0
+    assert run["truth_drops"]["samples"] == LOCKSTEP_STEPS
+
+
+def test_sigterm_closes_the_bag_and_discovered_topics_are_recorded(tmp_path: Path, domain: int) -> None:
+    bag = tmp_path / "bag"
+    with probe_context(domain) as context:
+        probe = Probe(context, {})
+        truth = probe.node.create_publisher(JointState, TOPIC_TRUTH, RIG_QOS)
+        extra = probe.node.create_publisher(String, "/ehb/extra/note", RIG_QOS)
+        try:
+            with Rig([recorder_spec(bag)], run_dir=tmp_path / "rec", domain_id=domain,
+                     stop_signal=signal.SIGTERM, stop_timeout=5.0) as recording:
+                probe.spin_until(lambda: matched(recording, TOPIC_TRUTH, "/ehb/extra/note")(), GRAPH_TIMEOUT,
+                                 "the recorder matching /ehb/truth and the discovered /ehb/extra/note", recording)
+                for k in range(300):
+                    truth.publish(truth_message(k))
+                    if k % 100 == 0:
+                        extra.publish(String(data=f"note {k}"))
+                    probe.executor.spin_once(timeout_sec=0)
+                wait_file_quiet(next(bag.glob("*.mcap")))
+        finally:
+            probe.close()
+    assert recording.exit_codes == {"recorder": 0}, recording.describe()
+    counts = metadata_counts(bag)
+    assert counts[TOPIC_TRUTH] == 300 and counts["/ehb/extra/note"] == 3
+    ours = read_rosbags(bag)
+    assert [raw for _, raw, _ in ours[TOPIC_TRUTH]] == [truth_message(k) for k in range(300)]
+    assert [m.data for _, _, m in read_mcap(bag)["/ehb/extra/note"]] == ["note 0", "note 100", "note 200"]
+    assert "300" in recording["recorder"].tail(3, "stdout"), "the counts are printed at the end"
+
+
+def test_sigkill_mid_run_then_repair_recovers_all_but_the_last_half_second(tmp_path: Path, domain: int) -> None:
+    bag = tmp_path / "bag"
+    with probe_context(domain) as context:
+        probe = Probe(context, {TOPIC_TRUTH: JointState, TOPIC_DIAGNOSTICS: DiagnosticArray})
+        try:
+            with Rig([recorder_spec(bag)], run_dir=tmp_path / "rec", domain_id=domain) as recording:
+                probe.spin_until(lambda: "recording" in recording["recorder"].tail(20), GRAPH_TIMEOUT,
+                                 "the recorder's subscriptions", recording)
+                with Rig([NodeSpec(n, parameters=LOCKSTEP_CONFIG.get(n, {})) for n in ("plant", "reference")],
+                         run_dir=tmp_path / "rig", domain_id=domain) as rig:
+                    probe.spin_until(lambda: len(probe.messages[TOPIC_DIAGNOSTICS]) >= 2
+                                     and matched(recording, TOPIC_TRUTH, "/ehb/sensors/hall")(),
+                                     GRAPH_TIMEOUT, "the plant matched by the recorder", rig, recording)
+                    rig.start_node(NodeSpec("controller"))
+                    probe.spin_until(lambda: len(probe.messages[TOPIC_TRUTH]) >= KILL_AFTER, GRAPH_TIMEOUT + 30,
+                                     f"{KILL_AFTER} truth samples", rig, recording)
+                    killed_at = time.monotonic()
+                    assert recording["recorder"].stop(signal.SIGKILL, 5.0) == -signal.SIGKILL
+                    probe.spin_until(lambda: len(probe.messages[TOPIC_TRUTH]) >= LOCKSTEP_STEPS, GRAPH_TIMEOUT,
+                                     "the rest of the run", rig)
+        finally:
+            probe.close()
+    assert not (bag / "metadata.yaml").exists(), "a killed recorder cannot have written metadata.yaml"
+    report = repair(bag)
+    assert report.repaired
+    recovered = {header_stamp_ns(raw) for _, raw, _ in read_rosbags(bag)[TOPIC_TRUTH]}
+    older = [header_stamp_ns(raw) for t, raw in probe.messages[TOPIC_TRUTH] if t < killed_at - 0.5]
+    missing = [s for s in older if s not in recovered]
+    print(f"\nSIGKILL after {KILL_AFTER}+ samples: {report.counts[TOPIC_TRUTH]} truth "
+          f"recovered, {len(older)} were older than 0.5 s")
+    assert len(older) > 200 and not missing, f"{len(missing)} of {len(older)} lost, e.g. {missing[:3]}"
+    assert report.counts == metadata_counts(bag) and report.counts[TOPIC_TRUTH] < LOCKSTEP_STEPS
+    assert yaml.safe_load((bag / "run.yaml").read_text())["status"] == "repaired"
