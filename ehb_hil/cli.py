@@ -157,6 +157,8 @@ def _bench_parser(prog: str = "ehb-hil bench") -> argparse.ArgumentParser:
                    "steps per wall second next to a ping-pong round trip measured in the same run")
     p.add_argument("--realtime", action="store_true", help="the three nodes at 1 kHz on the wall clock: late "
                    "cycles, sensor-to-actuation latency, CPU per node")
+    p.add_argument("--bags", action="store_true", help="reading and scoring a 3π s bag (written from an "
+                   "offline run into a temporary directory): messages/s against rosbags' raw iteration")
     p.add_argument("--seconds", type=float, default=None,
                    help="length of the lockstep (default 2 s) and realtime (default 5 s) runs")
     p.add_argument("--repeat", type=int, default=3, help="offline: runs per figure; the best is reported (default 3)")
@@ -170,8 +172,10 @@ def bench(args: argparse.Namespace) -> int:
         raise UserError(f"--repeat must be ≥ 1, got {args.repeat}")
     if args.seconds is not None and not args.seconds > 0:
         raise UserError(f"--seconds must be > 0, got {args.seconds}")
-    if args.offline or not (args.lockstep or args.realtime):
+    if args.offline or not (args.lockstep or args.realtime or args.bags):
         offline_benchmark(repeat=args.repeat)
+    if args.bags:
+        _bag_benchmark(args.repeat)
     if args.lockstep or args.realtime:
         from ehb_hil.bench_ros import lockstep_benchmark, realtime_benchmark
 
@@ -180,6 +184,25 @@ def bench(args: argparse.Namespace) -> int:
         if args.realtime:
             realtime_benchmark(**({} if args.seconds is None else {"seconds": args.seconds}))
     return 0
+
+
+def _bag_benchmark(repeat: int) -> None:
+    import tempfile
+
+    from ehb_hil.bag.reader import read_benchmark, read_run
+    from ehb_hil.bag.score import score_run
+    from ehb_hil.bag.synth import write_run_bag
+    from ehb_hil.core.build import build_rig
+    from ehb_hil.core.offline import run_closed_loop
+
+    with tempfile.TemporaryDirectory(prefix="ehb_hil_bench_") as tmp:
+        bag = f"{tmp}/hil_2rad"
+        write_run_bag(run_closed_loop(build_rig(load_rig_config())), bag, test_name="hil_2rad")
+        figures = read_benchmark(bag, repeat=repeat)
+        start = time.perf_counter()
+        score_run(read_run(bag))
+        print(f"read + score of the whole 3π s bag: {time.perf_counter() - start:.3f} s "
+              f"({figures['messages']:.0f} messages)")
 
 
 def _config_parser(prog: str = "ehb-hil config") -> argparse.ArgumentParser:
