@@ -28,6 +28,8 @@ ROS_EXECUTABLES = {
     "controller": "ehb_hil.nodes.controller_node:main",
     "reference": "ehb_hil.nodes.reference_node:main",
     "recorder": "ehb_hil.nodes.recorder_node:main",
+    "replay": "ehb_hil.bag.replay:main",
+    "score_listener": "ehb_hil.nodes.score_listener:main",
 }
 
 # setuptools.build_meta (pip install ., pip install -e ., pip wheel) runs setup.py with the setuptools

@@ -231,6 +231,7 @@ NODES = {
     "controller": "ehb_hil.nodes.controller_node",
     "reference": "ehb_hil.nodes.reference_node",
     "recorder": "ehb_hil.nodes.recorder_node",
+    "score_listener": "ehb_hil.nodes.score_listener",
 }
 
 
@@ -238,6 +239,7 @@ NODES = {
 TOOLS = {
     "score": ("ehb_hil.bag.score", "main", "score a recorded bag: metrics, timing, pass/fail, figures, report"),
     "compare": ("ehb_hil.bag.figures", "main", "overlay several bags in figures and one table"),
+    "replay": ("ehb_hil.bag.replay", "main", "republish a bag's topics with their recorded timing"),
 }
 
 
@@ -282,10 +284,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     usage = ("usage: ehb-hil {" + ",".join([*COMMANDS, *TOOLS, "bag", *NODES]) + "} ...\n\n"
              + __doc__.strip().splitlines()[0] + "\n\ncommands:\n"
-             + "\n".join(f"  {n:<12}{COMMANDS[n][0]('').description.split('.')[0]}" for n in COMMANDS)
-             + "\n" + "\n".join(f"  {n:<12}{TOOLS[n][2]}" for n in TOOLS)
-             + "\n  bag repair  rebuild a readable bag and metadata.yaml from what a killed recorder left"
-             + "\n" + "\n".join(f"  {n:<12}the {n} node (ROS 2; arguments: --ros-args ...)" for n in NODES))
+             + "\n".join(f"  {n:<16}{COMMANDS[n][0]('').description.split('.')[0]}" for n in COMMANDS)
+             + "\n" + "\n".join(f"  {n:<16}{TOOLS[n][2]}" for n in TOOLS)
+             + "\n  bag repair      rebuild a readable bag and metadata.yaml from what a killed recorder left"
+             + "\n" + "\n".join(f"  {n:<16}the {n} node (ROS 2; arguments: --ros-args ...)" for n in NODES))
     if argv and argv[0] in ("-h", "--help"):
         print(usage)
         return 0
