@@ -131,3 +131,5 @@ controller:
     sensor_timeout: 0.005
     # Period of the timing summary on /diagnostics (s); float > 0
     diagnostics_period: 1.0
+    # Lockstep: answer the first sample only once a recorder also subscribes to the command and state; bool
+    wait_for_recorder: false

@@ -73,6 +73,8 @@ plant:
     command_timeout: 0.005
     # Lockstep: wall time after which an unanswered sample is published again (s); float > 0
     lockstep_resend_period: 0.05
+    # Lockstep: start only once a recorder also subscribes to every sample topic the plant publishes; bool
+    wait_for_recorder: false
     fault:
       # Run time from which no push-rod message is published, < 0 = never (s); float
       push_rod_dropout_start: -1.0

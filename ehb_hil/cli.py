@@ -141,11 +141,9 @@ def _format_result(result: dict) -> str:
 
 
 def _fmt(value) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, bool):
-        return "yes" if value else "no"
-    return f"{value:.4g}"
+    from ehb_hil.bag import format_value
+
+    return format_value(value, 4)
 
 
 # --------------------------------------------------------------------------- bench, config

@@ -68,7 +68,7 @@ def test_schema_holds_exactly_the_rig_parameters():
              "disturbance.motor_velocity_gain", "hall.pole_pairs", "hall.offset",
              "push_rod.lead", "push_rod.span", "push_rod.range_min", "push_rod.bits", "push_rod.noise_std",
              "push_rod.delay_periods", "push_rod.pwm_frequency", "push_rod.seed",
-             "clock_mode", "run_duration", "command_timeout", "lockstep_resend_period",
+             "clock_mode", "run_duration", "command_timeout", "lockstep_resend_period", "wait_for_recorder",
              "fault.push_rod_dropout_start", "fault.push_rod_dropout_end"}
     controller = {"controller_type", "control_rate", "beta",
                   *(f"ftac.{g}" for g in ("s1", "s2", "s7", "s12", "lambda1", "lambda2", "lambda7", "lambda12",
@@ -81,7 +81,7 @@ def test_schema_holds_exactly_the_rig_parameters():
                                                     "hall_pole_pairs", "push_rod_lead", "push_rod_span",
                                                     "push_rod_bits", "push_rod_noise_std")),
                   "pid.kp", "pid.ki", "pid.kd", "pid.integral_limit",
-                  "clock_mode", "sensor_timeout", "diagnostics_period"}
+                  "clock_mode", "sensor_timeout", "diagnostics_period", "wait_for_recorder"}
     reference = {"profile", "amplitude", "period", "start", "slope", "final", "smoothing_sigma", "lead_in",
                  "duration", "clock_mode", "publish_rate"}
     assert tuple(SCHEMA) == NODES == params.NODES

@@ -292,13 +292,15 @@ def test_lockstep_bag_holds_exactly_what_was_published(tmp_path: Path, domain: i
                      domain_id=domain, stop_timeout=5.0) as recording:
                 probe.spin_until(lambda: "recording" in recording["recorder"].tail(20), GRAPH_TIMEOUT,
                                  "the recorder's subscriptions", recording)
-                with Rig([NodeSpec(n, parameters=LOCKSTEP_CONFIG.get(n, {})) for n in ("plant", "reference")],
+                with Rig([NodeSpec(n, parameters={**LOCKSTEP_CONFIG.get(n, {}),
+                                                  **({"wait_for_recorder": True} if n == "plant" else {})})
+                          for n in ("plant", "reference")],
                          run_dir=tmp_path / "rig", domain_id=domain) as rig:
                     probe.spin_until(lambda: len(probe.messages[TOPIC_DIAGNOSTICS]) >= 2
                                      and matched(recording, TOPIC_TRUTH, "/ehb/reference", "/ehb/sensors/hall",
                                                  "/ehb/sensors/push_rod", "/clock")(),
                                      GRAPH_TIMEOUT, "the plant and reference matched by the recorder", rig, recording)
-                    rig.start_node(NodeSpec("controller"))
+                    rig.start_node(NodeSpec("controller", parameters={"wait_for_recorder": True}))
                     probe.spin_until(lambda: len(probe.messages[TOPIC_TRUTH]) >= LOCKSTEP_STEPS, GRAPH_TIMEOUT + 30,
                                      f"{LOCKSTEP_STEPS} truth samples", rig, recording)
                     cpu = recording["recorder"].cpu_seconds()
@@ -321,10 +323,10 @@ def test_lockstep_bag_holds_exactly_what_was_published(tmp_path: Path, domain: i
     assert set(DEFAULT_TOPICS) <= set(counts)
     assert counts == {t: len(ours.get(t, [])) for t in counts} == {t: len(theirs.get(t, [])) for t in counts}
     assert counts["/ehb/reference"] >= LOCKSTEP_STEPS and counts["/ehb/sensors/hall"] >= LOCKSTEP_STEPS
-    # The controller starts last and the plant steps as soon as *it* has matched the controller: the
-    # recorder discovers the controller in parallel, so its first commands may come before that match.
-    assert counts["/ehb/command"] >= 0.9 * LOCKSTEP_STEPS and counts["/ehb/controller/state"] >= 0.9 * LOCKSTEP_STEPS, (
-        f"recorder matched the controller late: {counts}")
+    # wait_for_recorder: the controller answers sample 0 only once the recorder hears its command and
+    # state, so nothing it publishes is lost to discovery.
+    assert counts["/ehb/command"] >= LOCKSTEP_STEPS and counts["/ehb/controller/state"] >= LOCKSTEP_STEPS, (
+        f"recorder missed controller messages: {counts}")
     assert counts["/clock"] >= LOCKSTEP_STEPS and counts[TOPIC_DIAGNOSTICS] >= 3
     for topic in counts:  # the two readers agree, message by message
         assert [(t, r) for t, r, _ in ours.get(topic, [])] == [(t, r) for t, r, _ in theirs.get(topic, [])], topic
@@ -382,12 +384,14 @@ def test_sigkill_mid_run_then_repair_recovers_all_but_the_last_half_second(tmp_p
             with Rig([recorder_spec(bag)], run_dir=tmp_path / "rec", domain_id=domain) as recording:
                 probe.spin_until(lambda: "recording" in recording["recorder"].tail(20), GRAPH_TIMEOUT,
                                  "the recorder's subscriptions", recording)
-                with Rig([NodeSpec(n, parameters=LOCKSTEP_CONFIG.get(n, {})) for n in ("plant", "reference")],
+                with Rig([NodeSpec(n, parameters={**LOCKSTEP_CONFIG.get(n, {}),
+                                                  **({"wait_for_recorder": True} if n == "plant" else {})})
+                          for n in ("plant", "reference")],
                          run_dir=tmp_path / "rig", domain_id=domain) as rig:
                     probe.spin_until(lambda: len(probe.messages[TOPIC_DIAGNOSTICS]) >= 2
                                      and matched(recording, TOPIC_TRUTH, "/ehb/sensors/hall")(),
                                      GRAPH_TIMEOUT, "the plant matched by the recorder", rig, recording)
-                    rig.start_node(NodeSpec("controller"))
+                    rig.start_node(NodeSpec("controller", parameters={"wait_for_recorder": True}))
                     probe.spin_until(lambda: len(probe.messages[TOPIC_TRUTH]) >= KILL_AFTER, GRAPH_TIMEOUT + 30,
                                      f"{KILL_AFTER} truth samples", rig, recording)
                     killed_at = time.monotonic()

@@ -7,8 +7,12 @@ each message's sample time stays in its header. Values are SI units.
 
 from __future__ import annotations
 
+from typing import Any
+
+from ehb_hil.topics import RIG_TOPICS, TOPIC_TRUTH
+
 __all__ = ["BagError", "DEFAULT_TOPICS", "DISCOVERED_PREFIX", "TRUTH_TOPIC", "RUN_METADATA_FILE",
-           "TRUNCATED_SUFFIX"]
+           "TRUNCATED_SUFFIX", "format_value"]
 
 
 class BagError(Exception):
@@ -17,15 +21,23 @@ class BagError(Exception):
 
 #: The rig's topics (README topics table), recorded by default; other ``/ehb/**`` topics are added
 #: when they appear in the graph.
-DEFAULT_TOPICS: tuple[str, ...] = (
-    "/ehb/reference", "/ehb/sensors/hall", "/ehb/sensors/push_rod", "/ehb/command", "/ehb/truth",
-    "/ehb/controller/state", "/diagnostics", "/clock",
-)
+DEFAULT_TOPICS: tuple[str, ...] = RIG_TOPICS
 #: Prefix of the topics the recorder discovers from the graph.
 DISCOVERED_PREFIX = "/ehb/"
 #: The plant's ground truth, one message per control instant: gaps in its stamps are drops.
-TRUTH_TOPIC = "/ehb/truth"
+TRUTH_TOPIC = TOPIC_TRUTH
 #: Sidecar with the run's metadata in a bag directory.
 RUN_METADATA_FILE = "run.yaml"
 #: Suffix given to the original of a repaired truncated ``.mcap``.
 TRUNCATED_SUFFIX = ".truncated"
+
+
+def format_value(value: Any, digits: int = 6) -> str:
+    """A metric or figure for a table or a report line: '-' for none, yes/no, ``digits`` significant."""
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.{digits}g}"
+    return str(value)

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ehb_hil.bag import BagError
+from ehb_hil.bag import BagError, format_value
 from ehb_hil.bag.reader import RunData, read_run
 from ehb_hil.bag.score import EXIT_OK, EXIT_USAGE, OneLineParser, parse_or_exit, run_settings, score_run
 from ehb_hil.core.controllers.ftac import nominal_prior
@@ -179,13 +179,7 @@ def _labels(runs: Sequence[tuple[RunData, Mapping[str, Any]]]) -> list[str]:
 
 
 def _cell(value: Any) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, bool):
-        return "yes" if value else "no"
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return str(value)
+    return format_value(value, 4)
 
 
 def compare(bag_dirs: Sequence[str | Path], out_dir: str | Path, *,

@@ -33,6 +33,9 @@ from ehb_hil.bag import TRUTH_TOPIC, BagError
 
 __all__ = ["BagMessages", "ReplayStats", "load_bag", "replay", "main"]
 
+#: Longest wait (s) at the end of a replay for the subscribers to acknowledge what was published.
+_ACK_TIMEOUT_S = 5.0
+
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_USAGE = 2
@@ -335,6 +338,13 @@ def replay(bag: BagMessages, topics: Sequence[str], *, rate: float = 1.0, clock:
         stats.interrupted = stop["signal"] is not None
         if first_wall is not None and last_wall > first_wall:
             stats.wall_seconds = last_wall - first_wall
+        if not stats.interrupted:
+            # Reliable messages still in flight are lost when their writer is destroyed: let the
+            # subscribers acknowledge them first (bounded, so a vanished subscriber cannot hang us).
+            from rclpy.duration import Duration
+
+            for publisher in {id(p): p for p in [*selected, clock_pub] if p is not None}.values():
+                publisher.wait_for_all_acked(Duration(seconds=_ACK_TIMEOUT_S))
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)

@@ -7,7 +7,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from ehb_hil.bag import BagError
+from ehb_hil.bag import BagError, format_value
 from ehb_hil.core.metrics import METRIC_NAMES
 
 __all__ = ["render_report", "write_report"]
@@ -25,13 +25,7 @@ _TIMING_ROWS: tuple[tuple[str, str], ...] = (
 
 
 def _cell(value: Any) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, bool):
-        return "yes" if value else "no"
-    if isinstance(value, float):
-        return f"{value:.6g}"
-    return str(value)
+    return format_value(value, 6)
 
 
 def render_report(score: Mapping[str, Any], *, figures: Mapping[str, str | Path] | None = None,

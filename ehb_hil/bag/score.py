@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from ehb_hil.bag import TRUTH_TOPIC, BagError
+from ehb_hil.bag import BagError, TRUTH_TOPIC, format_value
 from ehb_hil.bag.reader import RunData, read_run
 from ehb_hil.core.metrics import METRIC_NAMES, compute_metrics
 from ehb_hil.core.params import SCHEMA
@@ -287,13 +287,7 @@ def parse_or_exit(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -
 
 
 def _fmt(value: Any) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, bool):
-        return "yes" if value else "no"
-    if isinstance(value, float):
-        return f"{value:.6g}"
-    return str(value)
+    return format_value(value, 6)
 
 
 def format_score(score: Mapping[str, Any]) -> str:

@@ -434,6 +434,8 @@ _PLANT_SPECS: list[ParamSpec] = [
               "s"),
     _positive("lockstep_resend_period", 0.05,
               "Lockstep: wall time after which an unanswered sample is published again (s)", "s"),
+    ParamSpec("wait_for_recorder", False,
+              "Lockstep: start only once a recorder also subscribes to every sample topic the plant publishes"),
     _finite("fault.push_rod_dropout_start", -1.0,
             "Run time from which no push-rod message is published, < 0 = never (s)", "s"),
     _finite("fault.push_rod_dropout_end", -1.0,
@@ -488,6 +490,8 @@ _CONTROLLER_SPECS: list[ParamSpec] = [
     _positive("sensor_timeout", 0.005,
               "A sensor sample older than this makes the controller command zero torque (s)", "s"),
     _positive("diagnostics_period", 1.0, "Period of the timing summary on /diagnostics (s)", "s"),
+    ParamSpec("wait_for_recorder", False,
+              "Lockstep: answer the first sample only once a recorder also subscribes to the command and state"),
 ]
 
 _REFERENCE_SPECS: list[ParamSpec] = [

@@ -23,6 +23,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 
 from ehb_hil.core.params import SCHEMA, ParamError, validate
+from ehb_hil.topics import (TOPIC_CLOCK, TOPIC_COMMAND, TOPIC_CONTROLLER_STATE, TOPIC_DIAGNOSTICS, TOPIC_HALL,
+                            TOPIC_PUSH_ROD, TOPIC_REFERENCE, TOPIC_TRUTH)
 
 __all__ = [
     "TOPIC_REFERENCE", "TOPIC_HALL", "TOPIC_PUSH_ROD", "TOPIC_COMMAND", "TOPIC_TRUTH", "TOPIC_CONTROLLER_STATE",
@@ -31,14 +33,6 @@ __all__ = [
     "declare_schema_parameters", "run_node", "StartupError",
 ]
 
-TOPIC_REFERENCE = "/ehb/reference"
-TOPIC_HALL = "/ehb/sensors/hall"
-TOPIC_PUSH_ROD = "/ehb/sensors/push_rod"
-TOPIC_COMMAND = "/ehb/command"
-TOPIC_TRUTH = "/ehb/truth"
-TOPIC_CONTROLLER_STATE = "/ehb/controller/state"
-TOPIC_DIAGNOSTICS = "/diagnostics"
-TOPIC_CLOCK = "/clock"
 
 # Reliable and deep enough that lockstep never loses a sample to a slow subscriber's first callback.
 RIG_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,

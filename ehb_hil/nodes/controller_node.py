@@ -271,6 +271,7 @@ class ControllerNode(Node):
         self._base_ns = _NEVER  # first stamp seen: the "age" origin of an input never received
         self._answered_ns = _NEVER
         self._complete_seen = False  # lockstep: a cycle with every sensor current has happened
+        self._recorder_ready = not params["wait_for_recorder"]
 
         # ---- loop state
         self._u_prev = 0.0
@@ -426,6 +427,11 @@ class ControllerNode(Node):
         s = self._ref_ns
         if s <= self._answered_ns:
             return
+        if not self._recorder_ready:
+            # A recorder must hear the first command: the plant resends sample 0 until then.
+            if self._command_pub.get_subscription_count() < 2 or self._state_pub.get_subscription_count() < 1:
+                return
+            self._recorder_ready = True
         h, r = self._hall_ns, self._rod_ns
         if h > s or r > s:
             return  # a sensor ahead of the reference: that reference is still to come

@@ -378,6 +378,7 @@ class PlantNode(Node):
 
         if self._mode == "lockstep":
             self._resend_period: float = p["lockstep_resend_period"]
+            self._wait_for_recorder: bool = p["wait_for_recorder"]
             self._clock_pub = self.create_publisher(ClockMsg, TOPIC_CLOCK, RIG_QOS)
             # raw: the wire bytes, read by command_from_cdr (no Python message per sample).
             self._command_sub = self.create_subscription(JointState, TOPIC_COMMAND, self._on_command_lockstep,
@@ -536,9 +537,12 @@ class PlantNode(Node):
             # Never a fixed sleep: start once a controller can hear us and we can hear it.
             # Every sample channel must be matched, or the first samples are lost and the
             # controller would have to give up on a sensor that is merely still being discovered.
-            if (self._command_sub.get_publisher_count() > 0 and self._hall_pub.get_subscription_count() > 0
-                    and self._push_rod_pub.get_subscription_count() > 0
-                    and self._clock_pub.get_subscription_count() > 0):
+            # With a recorder, each sample topic needs one subscriber more (truth: the recorder).
+            extra = 1 if self._wait_for_recorder else 0
+            if (self._command_sub.get_publisher_count() > 0 and self._hall_pub.get_subscription_count() > extra
+                    and self._push_rod_pub.get_subscription_count() > extra
+                    and self._clock_pub.get_subscription_count() > extra
+                    and self._truth_pub.get_subscription_count() >= extra):
                 self.get_logger().info("graph up: lockstep started")
                 self._start_lockstep()
             return

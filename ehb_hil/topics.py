@@ -1,0 +1,17 @@
+"""The rig's topic names (README topics table), in one place for the nodes and the bag tools.
+
+No ROS import: the bag tools read and write bags without rclpy.
+"""
+
+TOPIC_REFERENCE = "/ehb/reference"
+TOPIC_HALL = "/ehb/sensors/hall"
+TOPIC_PUSH_ROD = "/ehb/sensors/push_rod"
+TOPIC_COMMAND = "/ehb/command"
+TOPIC_TRUTH = "/ehb/truth"
+TOPIC_CONTROLLER_STATE = "/ehb/controller/state"
+TOPIC_DIAGNOSTICS = "/diagnostics"
+TOPIC_CLOCK = "/clock"
+
+#: Every topic of the rig, in the order of the README's table.
+RIG_TOPICS: tuple[str, ...] = (TOPIC_REFERENCE, TOPIC_HALL, TOPIC_PUSH_ROD, TOPIC_COMMAND, TOPIC_TRUTH,
+                               TOPIC_CONTROLLER_STATE, TOPIC_DIAGNOSTICS, TOPIC_CLOCK)
