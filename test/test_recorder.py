@@ -345,6 +345,12 @@ def test_lockstep_bag_holds_exactly_what_was_published(tmp_path: Path, domain: i
     run = yaml.safe_load((bag / "run.yaml").read_text())
     assert run["status"] == "complete" and run["test_name"] == "lockstep_bag" and run["clock_mode"] == "lockstep"
     assert run["message_counts"] == counts and run["truth_drops"]["gaps"] == 0
+    # The full parameter set each node ran with, read from its parameter services.
+    params = run["parameters"]
+    assert params["plant"]["J_l"] == 0.52 and params["plant"]["wait_for_recorder"] is True
+    assert params["controller"]["controller_type"] == "ftac" and params["controller"]["beta"] == 0.67
+    assert params["reference"]["profile"] == "half_sine"
+    assert set(params["controller"]) >= {"ftac.gamma.tau2", "nominal.J_m", "observer.load_accel_noise"}
     assert run["truth_drops"]["samples"] == LOCKSTEP_STEPS
 
 

@@ -112,6 +112,10 @@ def _wall_iso(seconds: float) -> str:
     return datetime.fromtimestamp(seconds, tz=timezone.utc).isoformat(timespec="milliseconds")
 
 
+#: The nodes whose parameters go into the run metadata.
+RIG_NODES = ("plant", "controller", "reference")
+
+
 class RecorderNode(Node):
     """Record topics into a bag (see the module docstring for the parameters).
 
@@ -143,6 +147,10 @@ class RecorderNode(Node):
         self.start_wall = time.time()
         self.git_revision = git_revision()
         self._recorded: dict[str, Any] = {}
+        # The full parameter set of each rig node, read from its parameter services once it is up.
+        self.node_parameters: dict[str, dict[str, Any]] = {}
+        self._parameter_clients: dict[str, Any] = {}
+        self._parameters_pending: set[str] = set()
         self._truth_stamps: list[int] = []
         self._closed = False
         # /diagnostics last: a publisher that delivered one knows the earlier subscriptions (test_nodes.Probe).
@@ -212,8 +220,37 @@ class RecorderNode(Node):
         if infos:
             record.offered_qos = dump_offered_qos([qos_profile_dict(i.qos_profile) for i in infos])
 
+    def _capture_parameters(self) -> None:
+        """Ask each rig node that has come up for all its parameters (asynchronously, once)."""
+        from rclpy.parameter_client import AsyncParameterClient
+
+        for name in RIG_NODES:
+            if name in self.node_parameters or name in self._parameters_pending:
+                continue
+            client = self._parameter_clients.setdefault(name, AsyncParameterClient(self, name))
+            if not client.services_are_ready():
+                continue
+            self._parameters_pending.add(name)
+            client.list_parameters().add_done_callback(
+                lambda future, name=name, client=client: self._on_parameter_names(name, client, future))
+
+    def _on_parameter_names(self, name: str, client: Any, future: Any) -> None:
+        names = sorted(future.result().result.names)
+        client.get_parameters(names).add_done_callback(
+            lambda values, name=name, names=names: self._on_parameter_values(name, names, values))
+
+    def _on_parameter_values(self, name: str, names: list[str], future: Any) -> None:
+        from rclpy.parameter import parameter_value_to_python
+
+        values = [parameter_value_to_python(v) for v in future.result().values]
+        self.node_parameters[name] = {n: (list(v) if isinstance(v, (list, tuple)) or hasattr(v, "tolist") else v)
+                                      for n, v in zip(names, values)}
+        self._parameters_pending.discard(name)
+        self._write_run_yaml("recording")
+
     def _discover(self) -> None:
         """Subscribe to requested topics of unknown type and to new ``/ehb/**`` topics, once they exist."""
+        self._capture_parameters()
         try:
             graph = self.get_topic_names_and_types()
         except Exception:
@@ -266,6 +303,7 @@ class RecorderNode(Node):
             "bag": self.writer.file_name,
             "message_counts": self.writer.counts,
             "truth_drops": truth_drops(self._truth_stamps) if status != "recording" else None,
+            "parameters": self.node_parameters,
             "pid": os.getpid(),
         }
 
