@@ -369,3 +369,76 @@ def realtime_benchmark(seconds: float = 5.0, *, rate: float = 1000.0, run_dir: P
         print(f"  targets {'met' if meets else 'NOT met'}")
     return result
 
+
+
+# --------------------------------------------------------------------------- recorder
+def recorder_benchmark(duration: float = 3.0 * math.pi + 0.25, *, run_dir: Path | str | None = None,
+                       quiet: bool = False) -> dict[str, float]:
+    """CPU of the recorder while it records a whole lockstep test at the campaign's topic rates.
+
+    The recorder starts first; plant and controller wait for it (``wait_for_recorder``), so it sees
+    every message. Its CPU time is read from /proc over the run, from the plant's first step to the
+    plant's "run complete", next to the wall time and the number of messages it wrote.
+
+    Parameters
+    ----------
+    duration : float
+        Simulated time of the run (s); the default is one HIL test (0.25 s lead-in + 3π s).
+    run_dir : path, optional
+        Output directory (temporary if omitted).
+    quiet : bool
+        Do not print the table.
+
+    Returns
+    -------
+    dict
+        ``cpu_s``, ``wall_s``, ``cores`` (cpu/wall), ``messages``, ``us_per_message``, ``steps_per_s``.
+    """
+    import yaml
+
+    with ExitStack() as stack:
+        directory = _run_dir(run_dir, stack, "ehb_hil_bench_recorder_")
+        bag = directory / "bag"
+        recorder = NodeSpec("recorder", parameters={"output": str(bag), "test_name": "bench"})
+        rig = stack.enter_context(Rig([recorder], run_dir=directory / "rec"))
+        deadline = time.monotonic() + _GRAPH_TIMEOUT
+        while "recording" not in rig["recorder"].tail(20):
+            if time.monotonic() > deadline:
+                raise RuntimeError("the recorder did not start\n" + rig.describe())
+            time.sleep(0.05)
+        for spec in (NodeSpec("reference"), NodeSpec("controller", parameters={"wait_for_recorder": True}),
+                     NodeSpec("plant", parameters={"wait_for_recorder": True, "run_duration": duration})):
+            rig.start_node(spec)
+        cpu0 = wall0 = None
+        deadline = time.monotonic() + _GRAPH_TIMEOUT + 10.0 * duration
+        while True:
+            log = rig["plant"].tail(40)
+            if cpu0 is None and "lockstep started" in log:
+                cpu0, wall0 = rig["recorder"].cpu_seconds(), time.monotonic()
+            if "run complete" in log:
+                break
+            if time.monotonic() > deadline:
+                raise RuntimeError("the run did not complete\n" + rig.describe())
+            time.sleep(0.02)
+        cpu1, wall1 = rig["recorder"].cpu_seconds(), time.monotonic()
+        if cpu0 is None:
+            cpu0, wall0 = cpu1, wall1
+        rig["recorder"].stop()
+        counts = yaml.safe_load((bag / "run.yaml").read_text())["message_counts"]
+    messages = sum(counts.values())
+    cpu, wall = (cpu1 or 0.0) - (cpu0 or 0.0), wall1 - wall0
+    result = {"cpu_s": cpu, "wall_s": wall, "cores": cpu / wall if wall > 0 else math.nan, "messages": messages,
+              "us_per_message": cpu / messages * 1e6 if messages else math.nan,
+              "steps_per_s": duration * _sample_rate() / wall if wall > 0 else math.nan}
+    if not quiet:
+        print(f"recorder during one lockstep test ({duration:.3f} s simulated), {messages} messages written")
+        print(f"  CPU {cpu:.2f} s over {wall:.2f} s wall = {result['cores']:.2f} core, "
+              f"{result['us_per_message']:.0f} µs per message; lockstep {result['steps_per_s']:,.0f} steps/s "
+              "with the recorder")
+    return result
+
+
+def _sample_rate() -> float:
+    from ehb_hil.core.params import SCHEMA
+
+    return SCHEMA["plant"]["sample_rate"].default

@@ -157,6 +157,8 @@ def _bench_parser(prog: str = "ehb-hil bench") -> argparse.ArgumentParser:
                    "cycles, sensor-to-actuation latency, CPU per node")
     p.add_argument("--bags", action="store_true", help="reading and scoring a 3π s bag (written from an "
                    "offline run into a temporary directory): messages/s against rosbags' raw iteration")
+    p.add_argument("--recorder", action="store_true", help="CPU of the recorder while it records one whole "
+                   "lockstep test (plant, controller, reference at full speed)")
     p.add_argument("--seconds", type=float, default=None,
                    help="length of the lockstep (default 2 s) and realtime (default 5 s) runs")
     p.add_argument("--repeat", type=int, default=3, help="offline: runs per figure; the best is reported (default 3)")
@@ -170,10 +172,14 @@ def bench(args: argparse.Namespace) -> int:
         raise UserError(f"--repeat must be ≥ 1, got {args.repeat}")
     if args.seconds is not None and not args.seconds > 0:
         raise UserError(f"--seconds must be > 0, got {args.seconds}")
-    if args.offline or not (args.lockstep or args.realtime or args.bags):
+    if args.offline or not (args.lockstep or args.realtime or args.bags or args.recorder):
         offline_benchmark(repeat=args.repeat)
     if args.bags:
         _bag_benchmark(args.repeat)
+    if args.recorder:
+        from ehb_hil.bench_ros import recorder_benchmark
+
+        recorder_benchmark()
     if args.lockstep or args.realtime:
         from ehb_hil.bench_ros import lockstep_benchmark, realtime_benchmark
 
