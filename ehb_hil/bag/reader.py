@@ -470,6 +470,38 @@ def read_run(bag_dir: str | Path) -> RunData:
         if types.get(topic) != expected:
             raise BagError(f"{path}: {topic} has type {types.get(topic)}, expected {expected}")
 
+    return run_data_from_messages(by_topic, types=types, path=path, meta=_read_meta(path))
+
+
+def run_data_from_messages(by_topic: dict[str, list[bytes]], *, types: dict[str, str] | None = None,
+                           path: str | Path = "live", meta: dict[str, Any] | None = None) -> RunData:
+    """Align raw CDR messages by topic into a :class:`RunData` (what :func:`read_run` returns).
+
+    Parameters
+    ----------
+    by_topic : dict
+        Topic -> raw CDR messages (``/ehb/truth`` and ``/ehb/reference`` required).
+    types : dict, optional, keyword-only
+        Topic -> message type; a topic whose type is not the README's is left out. None: the
+        README's types (a live subscriber that chose its topics).
+    path : str or Path, keyword-only
+        Label stored as ``RunData.path``.
+    meta : dict, optional, keyword-only
+        The run metadata (``run.yaml``).
+
+    Raises
+    ------
+    BagError
+        No truth or no reference message.
+    """
+    path = Path(path)
+    for topic in REQUIRED_TOPICS:
+        if not by_topic.get(topic):
+            raise BagError(f"{path}: no {topic} messages")
+
+    def typed(topic: str) -> bool:
+        return types is None or types.get(topic) == _JOINT_STATE
+
     stamps_by_topic: dict[str, NDArray[np.int64]] = {}
     truth_ns, (t_pos, t_vel, t_eff), _ = decode_joint_states(by_topic[TRUTH_TOPIC])
     stamps_by_topic[TRUTH_TOPIC] = truth_ns
@@ -477,7 +509,7 @@ def read_run(bag_dir: str | Path) -> RunData:
 
     def joint(topic: str) -> tuple[list[FloatArray], tuple[str, ...]] | None:
         msgs = by_topic.get(topic)
-        if not msgs or types.get(topic) != _JOINT_STATE:
+        if not msgs or not typed(topic):
             return None
         ns, arrays, names = decode_joint_states(msgs)
         stamps_by_topic[topic] = ns
@@ -513,7 +545,7 @@ def read_run(bag_dir: str | Path) -> RunData:
         diagnostics=_diagnostics(by_topic.get("/diagnostics", [])),
         topic_stamps_ns=stamps_by_topic,
         message_counts={topic: len(msgs) for topic, msgs in by_topic.items()},
-        meta=_read_meta(path),
+        meta=dict(meta or {}),
     )
 
 

@@ -25,7 +25,6 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
@@ -40,76 +39,16 @@ __all__ = ["SCORED_TOPICS", "ScoreListener", "run_data_from_raw", "main"]
 #: Topic -> message class the listener subscribes to.
 SCORED_TOPICS: dict[str, type] = {TOPIC_TRUTH: JointState, TOPIC_REFERENCE: JointTrajectory,
                                   TOPIC_PUSH_ROD: JointState, TOPIC_COMMAND: JointState}
-_JOINT_STATE = "sensor_msgs/msg/JointState"
-_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
 #: Subscriber history (messages): deep enough for a whole short run replayed fast.
 LISTENER_DEPTH = 10_000
 
 
 def run_data_from_raw(by_topic: Mapping[str, Sequence[bytes]], *, path: str | Path = "live",
                       meta: Mapping[str, Any] | None = None):
-    """The :class:`~ehb_hil.bag.reader.RunData` that ``read_run`` builds from these messages.
+    """The :class:`~ehb_hil.bag.reader.RunData` that ``read_run`` builds from these messages."""
+    from ehb_hil.bag.reader import run_data_from_messages
 
-    Parameters
-    ----------
-    by_topic : mapping
-        Topic -> raw CDR messages in arrival order (``/ehb/truth`` and ``/ehb/reference`` are
-        required; ``/ehb/sensors/push_rod``, ``/ehb/command``, ``/ehb/sensors/hall`` optional).
-    path : str or Path, keyword-only
-        Label stored as ``RunData.path``.
-    meta : mapping, optional, keyword-only
-        Stands for the bag's ``run.yaml`` (``push_rod_lead`` m, ``profile_start`` s, ``test_name``).
-
-    Returns
-    -------
-    RunData
-
-    Raises
-    ------
-    BagError
-        No truth or no reference message.
-    """
-    from ehb_hil.bag.reader import REQUIRED_TOPICS, RunData, _place, decode_joint_states, decode_trajectories
-
-    for topic in REQUIRED_TOPICS:
-        if not by_topic.get(topic):
-            raise BagError(f"{path}: no {topic} messages received")
-    raw = {topic: list(msgs) for topic, msgs in by_topic.items()}
-    stamps_by_topic = {}
-    truth_ns, (t_pos, t_vel, t_eff), _ = decode_joint_states(raw[TOPIC_TRUTH])
-    stamps_by_topic[TOPIC_TRUTH] = truth_ns
-    base = np.unique(truth_ns)
-    nan = np.full(base.size, np.nan)
-
-    def joint(topic: str):
-        if not raw.get(topic):
-            return None
-        ns, arrays, _ = decode_joint_states(raw[topic])
-        stamps_by_topic[topic] = ns
-        return [_place(base, ns, a) for a in arrays]
-
-    def column(arrays, j: int):
-        return arrays[:, j].copy() if arrays.shape[1] > j else nan.copy()
-
-    pos, vel, eff = (_place(base, truth_ns, a) for a in (t_pos, t_vel, t_eff))
-    hall, push, command = joint("/ehb/sensors/hall"), joint(TOPIC_PUSH_ROD), joint(TOPIC_COMMAND)
-    ref_ns, ref_arrays, _ = decode_trajectories(raw[TOPIC_REFERENCE])
-    stamps_by_topic[TOPIC_REFERENCE] = ref_ns
-    ref_p, ref_v, ref_a, ref_e = (_place(base, ref_ns, a) for a in ref_arrays)
-    return RunData(
-        path=Path(path), stamp_ns=base, t=base / 1e9,
-        x1=column(pos, 0), x2=column(vel, 0), x3=column(pos, 1), x4=column(vel, 1),
-        D=column(eff, 0), u_applied=column(eff, 1),
-        hall=column(hall[0], 0) if hall else nan.copy(),
-        push_rod=column(push[0], 0) if push else nan.copy(),
-        duty=column(push[0], 1) if push else nan.copy(),
-        x_d=column(ref_p, 0), x_d1=column(ref_v, 0), x_d2=column(ref_a, 0),
-        x_d3=column(ref_e, 0), x_d4=column(ref_e, 1), r=column(ref_e, 2),
-        u_command=column(command[2], 0) if command else nan.copy(),
-        topic_stamps_ns=stamps_by_topic,
-        message_counts={topic: len(msgs) for topic, msgs in raw.items()},
-        meta=dict(meta or {}),
-    )
+    return run_data_from_messages({t: list(m) for t, m in by_topic.items()}, path=path, meta=dict(meta or {}))
 
 
 class ScoreListener(Node):
