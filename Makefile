@@ -1,5 +1,6 @@
 # ehb_hil: set-up-free entry points. On a fresh machine nothing needs exporting first:
-#   make hil     run the rig emulator (creates .venv on first use)
+#   make hil     the main job: the 2/4/6 rad HIL campaign (creates .venv on first use); another
+#                scenario through SCENARIO, e.g. make hil SCENARIO=paper_sim
 #   make test    run the test suite; extra pytest arguments through ARGS, e.g. make test ARGS="-k plant",
 #                a narrower selection through TESTS, e.g. make test TESTS=test/test_packaging.py
 #   make clean   remove colcon/log output (build/ install/ log/); .venv stays
@@ -13,7 +14,7 @@ VENV_PY := $(VENV)/bin/python
 STAMP := $(VENV)/.ehb_hil-installed
 TESTS ?= test
 ARGS ?=
-AMPLITUDES ?= 2 4 6
+SCENARIO ?= hil
 
 # ---- Environment the ROS 2 wheels need (DESIGN §1) -------------------------------------------------
 # ament_index_python raises OSError until AMENT_PREFIX_PATH names the prefix holding the wheels.
@@ -69,12 +70,11 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	test -x "$(VENV)/bin/ehb-hil"
 	@touch "$@"
 
+# The main job: the hil campaign (the paper's 2/4/6 rad HIL tests) on the default configuration, in
+# bags/hil-<UTC time>/; extra campaign options through ARGS, e.g. make hil ARGS="--mode realtime".
 hil: $(STAMP)
 	@mkdir -p "$(ROS_LOG_DIR)"
-	@set -e; for amplitude in $(AMPLITUDES); do \
-	  echo "== half_sine, amplitude $$amplitude rad, ftac"; \
-	  "$(VENV)/bin/ehb-hil" simulate --profile half_sine --amplitude "$$amplitude" --controller ftac; \
-	done
+	"$(VENV)/bin/ehb-hil" campaign $(SCENARIO) $(ARGS)
 
 test: $(STAMP)
 	@mkdir -p "$(ROS_LOG_DIR)"

@@ -22,6 +22,7 @@ HERE = Path(__file__).resolve().parent
 # The `ros2 run ehb_hil <name>` executables, name -> "module:function". This dict is the single list
 # (test/test_packaging.py reads it from here with ast).
 ROS_EXECUTABLES = {
+    "campaign": "ehb_hil.campaign.runner:campaign_main",
     "simulate": "ehb_hil.cli:simulate_main",
     "bench": "ehb_hil.cli:bench_main",
     "plant": "ehb_hil.nodes.plant_node:main",
@@ -45,6 +46,7 @@ def is_wheel_build(argv: list[str]) -> bool:
 
 # data_files paths are relative to the project directory; glob there, whatever the caller's cwd.
 CONFIG_FILES = sorted("config/" + name for name in glob("*.yaml", root_dir=HERE / "config"))
+SCENARIO_FILES = sorted("config/scenarios/" + name for name in glob("*.yaml", root_dir=HERE / "config" / "scenarios"))
 
 console_scripts = ["ehb-hil = ehb_hil.cli:main"]
 if not is_wheel_build(sys.argv):
@@ -59,6 +61,7 @@ setup(
     maintainer_email="ehb-hil@example.com",
     python_requires=">=3.10",
     packages=find_packages(exclude=["test", "test.*"]),
+    package_data={PACKAGE_NAME: ["fastdds_profiles.xml"]},
     # rclpy and the message packages come from the ROS install (colcon) or from requirements.txt
     # (the ros-jazzy-* wheels); they are not pip requirements of the package itself.
     install_requires=["numpy", "PyYAML"],
@@ -67,6 +70,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE_NAME]),
         ("share/" + PACKAGE_NAME, ["package.xml"]),
         ("share/" + PACKAGE_NAME + "/config", CONFIG_FILES),
+        ("share/" + PACKAGE_NAME + "/config/scenarios", SCENARIO_FILES),
     ],
     entry_points={"console_scripts": console_scripts},
 )

@@ -25,3 +25,5 @@ reference:
     clock_mode: lockstep
     # Realtime: rate at which reference samples are published (Hz); float > 0
     publish_rate: 1000.0
+    # Lockstep: answer /clock only once a recorder also subscribes to the reference; bool
+    wait_for_recorder: false

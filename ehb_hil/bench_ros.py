@@ -376,9 +376,10 @@ def recorder_benchmark(duration: float = 3.0 * math.pi + 0.25, *, run_dir: Path 
                        quiet: bool = False) -> dict[str, float]:
     """CPU of the recorder while it records a whole lockstep test at the campaign's topic rates.
 
-    The recorder starts first; plant and controller wait for it (``wait_for_recorder``), so it sees
-    every message. Its CPU time is read from /proc over the run, from the plant's first step to the
-    plant's "run complete", next to the wall time and the number of messages it wrote.
+    The recorder starts first; plant, controller and reference wait for it (``wait_for_recorder``), so
+    it sees every message. Its CPU time is read from /proc over the run, from the plant's first step to
+    the plant's "run complete", next to the wall time and the number of messages it wrote, and the CPU
+    time per lockstep step of each of the four processes over the same window.
 
     Parameters
     ----------
@@ -392,7 +393,8 @@ def recorder_benchmark(duration: float = 3.0 * math.pi + 0.25, *, run_dir: Path 
     Returns
     -------
     dict
-        ``cpu_s``, ``wall_s``, ``cores`` (cpu/wall), ``messages``, ``us_per_message``, ``steps_per_s``.
+        ``cpu_s``, ``wall_s``, ``cores`` (cpu/wall), ``messages``, ``us_per_message``, ``steps_per_s``,
+        ``us_per_step`` (process name -> µs of CPU per step, all threads).
     """
     import yaml
 
@@ -406,7 +408,8 @@ def recorder_benchmark(duration: float = 3.0 * math.pi + 0.25, *, run_dir: Path 
             if time.monotonic() > deadline:
                 raise RuntimeError("the recorder did not start\n" + rig.describe())
             time.sleep(0.05)
-        for spec in (NodeSpec("reference"), NodeSpec("controller", parameters={"wait_for_recorder": True}),
+        for spec in (NodeSpec("reference", parameters={"wait_for_recorder": True}),
+                     NodeSpec("controller", parameters={"wait_for_recorder": True}),
                      NodeSpec("plant", parameters={"wait_for_recorder": True, "run_duration": duration})):
             rig.start_node(spec)
         cpu0 = wall0 = None
@@ -415,27 +418,39 @@ def recorder_benchmark(duration: float = 3.0 * math.pi + 0.25, *, run_dir: Path 
             log = rig["plant"].tail(40)
             if cpu0 is None and "lockstep started" in log:
                 cpu0, wall0 = rig["recorder"].cpu_seconds(), time.monotonic()
+                nodes0 = {name: rig[name].cpu_seconds() for name in _RECORDER_RUN_NODES}
             if "run complete" in log:
                 break
             if time.monotonic() > deadline:
                 raise RuntimeError("the run did not complete\n" + rig.describe())
             time.sleep(0.02)
         cpu1, wall1 = rig["recorder"].cpu_seconds(), time.monotonic()
+        nodes1 = {name: rig[name].cpu_seconds() for name in _RECORDER_RUN_NODES}
         if cpu0 is None:
-            cpu0, wall0 = cpu1, wall1
+            cpu0, wall0, nodes0 = cpu1, wall1, nodes1
         rig["recorder"].stop()
         counts = yaml.safe_load((bag / "run.yaml").read_text())["message_counts"]
     messages = sum(counts.values())
     cpu, wall = (cpu1 or 0.0) - (cpu0 or 0.0), wall1 - wall0
+    steps = round(duration * _sample_rate())
+    # CPU per lockstep step of each process over the same window (all threads, DDS included).
+    per_step = {name: ((nodes1[name] - nodes0[name]) / steps * 1e6
+                       if nodes0[name] is not None and nodes1[name] is not None and steps else math.nan)
+                for name in _RECORDER_RUN_NODES}
     result = {"cpu_s": cpu, "wall_s": wall, "cores": cpu / wall if wall > 0 else math.nan, "messages": messages,
               "us_per_message": cpu / messages * 1e6 if messages else math.nan,
-              "steps_per_s": duration * _sample_rate() / wall if wall > 0 else math.nan}
+              "steps_per_s": duration * _sample_rate() / wall if wall > 0 else math.nan,
+              "us_per_step": per_step}
     if not quiet:
         print(f"recorder during one lockstep test ({duration:.3f} s simulated), {messages} messages written")
         print(f"  CPU {cpu:.2f} s over {wall:.2f} s wall = {result['cores']:.2f} core, "
               f"{result['us_per_message']:.0f} µs per message; lockstep {result['steps_per_s']:,.0f} steps/s "
               "with the recorder")
+        print("  CPU per step, µs: " + ", ".join(f"{name} {us:.0f}" for name, us in per_step.items()))
     return result
+
+
+_RECORDER_RUN_NODES = ("plant", "controller", "reference", "recorder")
 
 
 def _sample_rate() -> float:

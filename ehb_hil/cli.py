@@ -241,6 +241,8 @@ NODES = {
 
 # Commands with their own argument parsers: name -> (module, function taking argv and prog).
 TOOLS = {
+    "campaign": ("ehb_hil.campaign.runner", "main", "run a scenario's tests on the rig (the HIL campaign), "
+                 "score and report them"),
     "score": ("ehb_hil.bag.score", "main", "score a recorded bag: metrics, timing, pass/fail, figures, report"),
     "compare": ("ehb_hil.bag.figures", "main", "overlay several bags in figures and one table"),
     "replay": ("ehb_hil.bag.replay", "main", "republish a bag's topics with their recorded timing"),

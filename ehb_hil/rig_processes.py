@@ -37,7 +37,7 @@ from typing import Any
 __all__ = [
     "VALID_DOMAIN_IDS", "DEFAULT_DOMAIN_IDS", "DomainUnavailable", "reserve_domain_id", "ros_environment",
     "node_command", "module_command", "ros_arguments", "NodeProcess", "process_cpu_seconds",
-    "remove_fastdds_leftovers", "NodeSpec", "NodeHung", "Rig", "probe_context",
+    "remove_fastdds_leftovers", "FASTDDS_PROFILES", "NodeSpec", "NodeHung", "Rig", "probe_context",
 ]
 
 _log = logging.getLogger(__name__)
@@ -50,6 +50,8 @@ VALID_DOMAIN_IDS: tuple[int, ...] = tuple(range(1, 102))
 DEFAULT_DOMAIN_IDS: tuple[int, ...] = tuple(i for i in VALID_DOMAIN_IDS if not 11 <= i <= 60)
 
 _LOCK_DIR = Path(tempfile.gettempdir()) / "ehb_hil_domain_locks"
+#: The Fast DDS profile of the rig processes (a 50 ms heartbeat: missed samples are repaired at once).
+FASTDDS_PROFILES = Path(__file__).resolve().parent / "fastdds_profiles.xml"
 
 
 class DomainUnavailable(RuntimeError):
@@ -159,6 +161,8 @@ def ros_environment(domain_id: int, log_dir: Path | str,
             env[name] = os.pathsep.join(kept)
         else:
             env.pop(name, None)
+    # Ours unless the user names a Fast DDS profile file (e.g. static peers for two hosts).
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(FASTDDS_PROFILES))
     env.update({
         "ROS_DOMAIN_ID": str(int(domain_id)),
         "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
@@ -611,7 +615,9 @@ def probe_context(domain_id: int) -> Iterator[Any]:
 
     # The RMW reads these when the context creates its participant, i.e. in init(): they must match
     # the nodes' (ros_environment) for discovery, whatever this process was started with.
-    wanted = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "RMW_IMPLEMENTATION": "rmw_fastrtps_cpp"}
+    wanted = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "RMW_IMPLEMENTATION": "rmw_fastrtps_cpp",
+              "FASTRTPS_DEFAULT_PROFILES_FILE": os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE",
+                                                               str(FASTDDS_PROFILES))}
     saved = {name: os.environ.get(name) for name in wanted}
     os.environ.update(wanted)
     os.environ.pop("ROS_LOCALHOST_ONLY", None)

@@ -33,3 +33,12 @@ def test_importing_the_whole_core_loads_no_ros_module():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
     assert len(modules) >= 12
+
+
+def test_campaign_planning_and_reporting_load_no_rclpy():
+    """Scenarios, claims and the report are plain Python: a campaign is validated before any ROS import."""
+    code = ("import sys\nimport ehb_hil.campaign.scenario, ehb_hil.campaign.claims, ehb_hil.campaign.summary\n"
+            "import ehb_hil.campaign.runner\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'rosidl', 'diagnostic_msgs')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

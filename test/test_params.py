@@ -83,7 +83,7 @@ def test_schema_holds_exactly_the_rig_parameters():
                   "pid.kp", "pid.ki", "pid.kd", "pid.integral_limit",
                   "clock_mode", "sensor_timeout", "diagnostics_period", "wait_for_recorder"}
     reference = {"profile", "amplitude", "period", "start", "slope", "final", "smoothing_sigma", "lead_in",
-                 "duration", "clock_mode", "publish_rate"}
+                 "duration", "clock_mode", "publish_rate", "wait_for_recorder"}
     assert tuple(SCHEMA) == NODES == params.NODES
     assert set(SCHEMA["plant"]) == plant
     assert set(SCHEMA["controller"]) == controller

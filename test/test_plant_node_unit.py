@@ -26,7 +26,8 @@ from ehb_hil.core.build import build_reference, build_rig  # noqa: E402
 from ehb_hil.core.offline import run_closed_loop  # noqa: E402
 from ehb_hil.core.params import defaults, merge  # noqa: E402
 from ehb_hil.core.sensors import push_rod_to_angle  # noqa: E402
-from ehb_hil.nodes.common import StartupError, joint_state, stamp_from_ns  # noqa: E402
+from ehb_hil.nodes.common import RIG_QOS, RawPublisher, StartupError, joint_state, stamp_from_ns  # noqa: E402
+from ehb_hil.nodes.controller_node import ControllerNode  # noqa: E402
 from ehb_hil.nodes.plant_node import CdrTemplate, PlantNode, command_from_cdr  # noqa: E402
 from ehb_hil.nodes.reference_node import ReferenceNode, clock_from_cdr, taylor_sample  # noqa: E402
 
@@ -199,6 +200,68 @@ def test_lockstep_plant_reproduces_the_offline_loop(context):
             assert (truth.position[0], truth.velocity[0], truth.position[1], truth.velocity[1]) == \
                 tuple(record.x[k])
             assert truth.effort[0] == record.transmitted[k] and truth.effort[1] == record.u[k]
+    finally:
+        node.destroy_node()
+
+
+def test_plant_reference_and_controller_nodes_reproduce_the_offline_loop_bit_for_bit(context):
+    """The three lockstep nodes wired by hand (no middleware): every message equals the offline run's values."""
+    config = merge({"reference": {"duration": 0.1}})
+    record = run_closed_loop(build_rig(config))
+    steps = len(record.t) - 1
+    plant = _plant(context, run_duration=steps / 1000.0)
+    reference = ReferenceNode(context=context, parameter_overrides=_overrides(duration=0.1))
+    reference._publisher, reference._diag_pub = Recorder(), Recorder()
+    controller = ControllerNode(context=context)
+    controller._command_pub, controller._state_pub, controller._diag_pub = Recorder(), Recorder(), Recorder()
+    try:
+        plant._start_lockstep()
+        for k in range(steps):
+            reference._on_clock(plant._clock_pub.sent[-1])
+            controller._on_hall_lockstep(plant._hall_pub.sent[-1])
+            controller._on_rod_lockstep(plant._push_rod_pub.sent[-1])
+            controller._on_ref_lockstep(reference._publisher.sent[-1])
+            assert len(controller._command_pub.sent) == k + 1
+            plant._on_command_lockstep(controller._command_pub.sent[-1])
+        assert plant._state == "complete" and plant._rejected == 0
+        labels = list(controller._law.telemetry_labels)
+        for k, (command, state) in enumerate(zip(controller._command_pub.sent, controller._state_pub.sent)):
+            command, state = deserialize_message(command, JointState), deserialize_message(state, JointState)
+            assert command.header.stamp == state.header.stamp == stamp_from_ns(round(k * 1e6))
+            assert list(command.name) == ["motor"] and command.effort[0] == record.u[k]
+            assert math.isnan(command.position[0]) and math.isnan(command.velocity[0])
+            assert list(state.name) == ["x1_hat", "x2_hat", "x3_hat", "x4_hat"] + labels
+            assert list(state.position) == list(record.x_hat[k]) + list(record.telemetry[k])
+            assert len(state.velocity) == len(state.effort) == len(labels) + 4
+        for k, truth in enumerate(plant._truth_pub.sent):
+            truth = deserialize_message(truth, JointState)
+            assert (truth.position[0], truth.velocity[0], truth.position[1], truth.velocity[1]) == \
+                tuple(record.x[k])
+            assert truth.effort[1] == record.u[k]
+        # A resend of an answered sample gets the same command bytes again.
+        controller._on_hall_lockstep(plant._hall_pub.sent[-1])
+        assert controller._command_pub.sent[-1] == controller._command_pub.sent[-2]
+    finally:
+        for node in (plant, reference, controller):
+            node.destroy_node()
+
+
+def test_raw_publisher_publishes_the_bytes_and_forwards_the_rest(context):
+    node = rclpy.create_node("raw_publisher_test", context=context)
+    try:
+        got = []
+        node.create_subscription(Clock, "/raw_publisher_test", got.append, RIG_QOS, raw=True)
+        publisher = RawPublisher(node.create_publisher(Clock, "/raw_publisher_test", RIG_QOS))
+        assert publisher.get_subscription_count() == 1 and publisher.topic_name == "/raw_publisher_test"
+        data = serialize_message(Clock(clock=Time(sec=4, nanosec=5)))
+        publisher.publish(data)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        for _ in range(50):
+            if got:
+                break
+            executor.spin_once(timeout_sec=0.1)
+        assert got == [data]
     finally:
         node.destroy_node()
 

@@ -193,6 +193,69 @@ def test_writer_bag_reads_back_identically_with_rosbags_and_mcap(tmp_path: Path)
         assert {m.name for m in reader.iter_metadata()} == {"rosbag2"}
 
 
+@pytest.mark.parametrize("path", ["write", "message_writer"])
+def test_writer_mcap_is_byte_for_byte_what_mcaps_own_writer_makes(tmp_path: Path, path: str) -> None:
+    """The lean chunk builder writes the records mcap's Writer would, in the same order, for the same input."""
+    from mcap.writer import CompressionType, Writer
+
+    from ehb_hil.bag.writer import DEFAULT_CHUNK_SIZE, message_definition
+
+    topics = {TOPIC_TRUTH: "sensor_msgs/msg/JointState", "/clock": "rosgraph_msgs/msg/Clock",
+              TOPIC_DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray"}
+    # Interleaved topics, one log time out of order, a flush in the middle, a topic without messages.
+    messages = [("/clock" if k % 3 == 0 else TOPIC_TRUTH, EPOCH_2023 + k * 1000 - (5000 if k == 77 else 0),
+                 truth_message(k) if k % 3 else serialize_message(Clock(clock=stamp_from_ns(k * 10**6))))
+                for k in range(3000)]
+    bag = tmp_path / "bag"
+    writer = BagWriter(bag, flush_period=1e6)
+    records = {name: writer.add_topic(name, msgtype) for name, msgtype in topics.items()}
+    fast: dict[str, Any] = {}
+    for k, (topic, log_time, data) in enumerate(messages):
+        if path == "write":
+            writer.write(records[topic], log_time, data)
+        else:
+            if topic not in fast:
+                fast[topic] = writer.message_writer(records[topic])
+            fast[topic](data, log_time)
+        if k == 1700:
+            writer.flush()
+    writer.close(metadata={"extra": {"a": "1"}})
+    ours = next(bag.glob("*.mcap")).read_bytes()
+
+    reference = tmp_path / "reference.mcap"
+    with open(reference, "wb") as stream:
+        mcap = Writer(stream, chunk_size=DEFAULT_CHUNK_SIZE, compression=CompressionType.NONE)
+        mcap.start(profile="ros2", library="ehb_hil")
+        schemas: dict[str, int] = {}
+        channels: dict[str, int] = {}
+        counts = dict.fromkeys(topics, 0)
+
+        def channel(topic: str) -> int:
+            if topic not in channels:
+                msgtype = topics[topic]
+                if msgtype not in schemas:
+                    schemas[msgtype] = mcap.register_schema(msgtype, "ros2msg", message_definition(msgtype)[0].encode())
+                channels[topic] = mcap.register_channel(
+                    topic, "cdr", schemas[msgtype],
+                    {"offered_qos_profiles": "", "topic_type_hash": message_definition(msgtype)[1]})
+            return channels[topic]
+
+        for k, (topic, log_time, data) in enumerate(messages):
+            mcap.add_message(channel(topic), log_time, data, log_time, counts[topic])
+            counts[topic] += 1
+            if k == 1700:
+                mcap.flush()
+        channel(TOPIC_DIAGNOSTICS)
+        with open(next(bag.glob("*.mcap")), "rb") as ours_stream:
+            rosbag2 = next(m for m in make_reader(ours_stream).iter_metadata() if m.name == "rosbag2")
+        mcap.add_metadata("rosbag2", rosbag2.metadata)
+        mcap.add_metadata("extra", {"a": "1"})
+        mcap.finish()
+    assert ours == reference.read_bytes()
+    assert metadata_counts(bag) == {TOPIC_TRUTH: 2000, "/clock": 1000, TOPIC_DIAGNOSTICS: 0}
+    assert bag_metadata(bag)["starting_time"]["nanoseconds_since_epoch"] == EPOCH_2023
+
+
 def test_writer_refuses_an_existing_bag_unless_forced(tmp_path: Path) -> None:
     bag = tmp_path / "bag"
     with BagWriter(bag) as writer:

@@ -111,7 +111,7 @@ def run_figures(data: RunData, out_dir: str | Path, *, score: Mapping[str, Any] 
     c.set_title("(c) expected value and driven-gear angle")
     for ax in (a, b, c):
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
+        ax.legend(loc="upper right", fontsize=8)
     written["tracking"] = _save(fig, out / "tracking.png")
 
     fig, axes = _figure(2)
@@ -126,7 +126,7 @@ def run_figures(data: RunData, out_dir: str | Path, *, score: Mapping[str, Any] 
     b.set_xlabel("time (s)")
     for ax in (a, b):
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
+        ax.legend(loc="upper right", fontsize=8)
     written["errors"] = _save(fig, out / "errors.png")
 
     estimates = [name for name in data.state if name.startswith("est_")]
@@ -162,7 +162,7 @@ def run_figures(data: RunData, out_dir: str | Path, *, score: Mapping[str, Any] 
     ax.set_xlabel("time (s)")
     ax.set_title(f"{title}: control torque")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
+    ax.legend(loc="upper right", fontsize=8)
     written["torque"] = _save(fig, out / "torque.png")
     return written
 
@@ -224,7 +224,7 @@ def compare(bag_dirs: Sequence[str | Path], out_dir: str | Path, *,
     ax.set_ylabel("tracking error z1 = x1 − x_d (rad)")
     ax.set_title("tracking error z1 (true x1)")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
+    ax.legend(loc="upper right", fontsize=8)
     z1_png = _save(fig, out / "compare_z1.png")
 
     fig, axes = _figure(1, size=(9.0, 4.0))
@@ -236,7 +236,7 @@ def compare(bag_dirs: Sequence[str | Path], out_dir: str | Path, *,
     ax.set_ylabel("driven-gear angle x1 (rad)")
     ax.set_title("driven-gear angle (solid) and ideal profile r (dashed)")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
+    ax.legend(loc="upper right", fontsize=8)
     x1_png = _save(fig, out / "compare_x1.png")
 
     rows = []

@@ -53,7 +53,7 @@ def render_report(score: Mapping[str, Any], *, figures: Mapping[str, str | Path]
              f"{_cell(score['push_rod_lead'] * 1e3)} mm", "",
              "## Checks", "", "| check | value | limit | result |", "|---|---|---|---|"]
     for check in score["checks"]:
-        unit = _UNITS.get(check["name"], "")
+        unit = _UNITS.get(check["name"].removeprefix("measured."), "")
         suffix = f" {unit}" if unit and not isinstance(check["value"], bool) else ""
         lines.append(f"| {check['name']} | {_cell(check['value'])}{suffix} | {_cell(check['limit'])}{suffix} "
                      f"| {'pass' if check['passed'] else '**FAIL**'} |")

@@ -47,6 +47,9 @@ class Thresholds:
         Amplitude separating the two limits (rad).
     limits : Mapping[str, float]
         Further upper limits on metrics of the true x1, by name (e.g. ``{"max_abs_z1": 0.05}``).
+    measured_limits : Mapping[str, float]
+        Upper limits on metrics of the measured x1 (push rod), by name; checked as
+        ``measured.<name>``.
     max_dropped_samples : int or None
         Upper limit on the truth samples dropped; None: not checked.
     """
@@ -55,25 +58,44 @@ class Thresholds:
     e_ideal_large: float = 0.2
     amplitude_split: float = 2.0
     limits: Mapping[str, float] = field(default_factory=dict)
+    measured_limits: Mapping[str, float] = field(default_factory=dict)
     max_dropped_samples: int | None = None
 
     def __post_init__(self) -> None:
+        from ehb_hil.core.params import show_value  # bounded repr: huge ints, deep or aliased YAML trees
+
         for name in ("e_ideal_small", "e_ideal_large", "amplitude_split"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                    or value < 0:
-                raise BagError(f"thresholds: {name} must be a finite number >= 0, got {value!r}")
-        for key, value in dict(self.limits).items():
-            if key not in METRIC_NAMES or key == "diverged":
-                raise BagError(f"thresholds: unknown metric {key!r} in limits; valid: "
-                               + ", ".join(n for n in METRIC_NAMES if n != "diverged"))
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise BagError(f"thresholds: limits.{key} must be a finite number, got {value!r}")
+            if not self._finite_number(value) or value < 0:
+                raise BagError(f"thresholds: {name} must be a finite number >= 0, got {show_value(value)}")
+        for group in ("limits", "measured_limits"):
+            values = getattr(self, group)
+            if not isinstance(values, Mapping):
+                raise BagError(f"thresholds: {group} must be a mapping of metric names to limits, "
+                               f"got {show_value(values)}")
+            for key, value in dict(values).items():
+                if key not in METRIC_NAMES or key == "diverged":
+                    raise BagError(f"thresholds: unknown metric {show_value(key)} in {group}; valid: "
+                                   + ", ".join(n for n in METRIC_NAMES if n != "diverged"))
+                if not self._finite_number(value):
+                    raise BagError(f"thresholds: {group}.{key} must be a finite number, got {show_value(value)}")
+        # At most int64 (as a ROS integer): the limit is written to summary.json, which cannot hold an
+        # int of more than 4300 digits.
         if self.max_dropped_samples is not None and (
                 isinstance(self.max_dropped_samples, bool) or not isinstance(self.max_dropped_samples, int)
-                or self.max_dropped_samples < 0):
-            raise BagError(f"thresholds: max_dropped_samples must be an int >= 0 or null, "
-                           f"got {self.max_dropped_samples!r}")
+                or not 0 <= self.max_dropped_samples <= 2**63 - 1):
+            raise BagError(f"thresholds: max_dropped_samples must be a 64-bit int >= 0 or null, "
+                           f"got {show_value(self.max_dropped_samples)}")
+
+    @staticmethod
+    def _finite_number(value: Any) -> bool:
+        """A real int or float, finite (an int beyond the float range is not: math.isfinite raises)."""
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return False
+        try:
+            return math.isfinite(value)
+        except OverflowError:
+            return False
 
     def e_ideal_limit(self, amplitude: float) -> float:
         """The ``max_abs_e_ideal`` limit for a profile of this amplitude (rad)."""
@@ -84,10 +106,13 @@ class Thresholds:
         """Thresholds from a mapping of the attribute names (missing ones keep their default)."""
         if not isinstance(values, Mapping):
             raise BagError(f"{source}: expected a mapping of threshold names, got {type(values).__name__}")
+        from ehb_hil.core.params import show_value
+
         known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
+        # Names first, alphabetically; keys of other types (YAML ints, nulls) cannot be sorted with them.
+        unknown = sorted(set(values) - known, key=lambda key: (not isinstance(key, str), key if isinstance(key, str) else ""))
         if unknown:
-            raise BagError(f"{source}: unknown threshold {unknown[0]!r}; valid: {', '.join(sorted(known))}")
+            raise BagError(f"{source}: unknown threshold {show_value(unknown[0])}; valid: {', '.join(sorted(known))}")
         try:
             return cls(**dict(values))
         except BagError as exc:
@@ -256,6 +281,10 @@ def score_run(data: RunData, *, thresholds: Thresholds | Mapping[str, Any] | Non
     for name, limit in wanted.items():
         value = true[name]
         checks.append({"name": name, "value": value, "limit": float(limit),
+                       "passed": value is not None and value <= limit})
+    for name, limit in dict(limits.measured_limits).items():
+        value = metrics["measured"][name]
+        checks.append({"name": f"measured.{name}", "value": value, "limit": float(limit),
                        "passed": value is not None and value <= limit})
     if limits.max_dropped_samples is not None:
         dropped = timing["dropped_samples"]

@@ -1,10 +1,18 @@
 """A crash-tolerant writer of Jazzy rosbag2 bags (one MCAP file plus ``metadata.yaml``).
 
-The MCAP file is written with the ``mcap`` Writer directly, in small uncompressed chunks that are
-closed and flushed to the file at least every ``flush_period`` seconds: a process killed with SIGKILL
-leaves a truncated file holding everything up to the last flush, which :func:`ehb_hil.bag.repair.repair`
-turns back into a readable bag. ``metadata.yaml`` (rosbag2 version 8) and the MCAP summary are written
-at :meth:`BagWriter.close`.
+The MCAP file is written in small uncompressed chunks that are closed and flushed to the file at least
+every ``flush_period`` seconds: a process killed with SIGKILL leaves a truncated file holding everything
+up to the last flush, which :func:`ehb_hil.bag.repair.repair` turns back into a readable bag.
+``metadata.yaml`` (rosbag2 version 8) and the MCAP summary are written at :meth:`BagWriter.close`.
+
+The file has the layout the ``mcap`` package's Writer gives it (header; chunks holding the schema,
+channel and message records, each chunk followed by its message indexes; metadata; data end; summary
+with schemas, channels, statistics, chunk and metadata indexes and summary offsets; footer), and the
+rare records are written with ``mcap``'s own record classes. Only the per-message path is this
+module's: a Message record is one ``struct.pack`` appended to the open chunk's ``bytearray`` and its
+index entry two ``array`` appends (:meth:`BagWriter.message_writer`), about a tenth of the cost of
+``mcap.writer.Writer.add_message``, which builds a dataclass and a record through a ``BytesIO`` per
+message.
 
 Messages are stored as the exact CDR bytes received (``raw=True`` subscriptions); the log time is the
 receive time (ns since the Unix epoch, rosbag2's convention), the sample time stays in each header.
@@ -13,15 +21,23 @@ receive time (ns since the Unix epoch, rosbag2's convention), the sample time st
 from __future__ import annotations
 
 import shutil
+import struct
+import sys
 import time
-from dataclasses import dataclass, field
+import zlib
+from array import array
+from collections import defaultdict
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Mapping, Sequence
+from typing import IO, Any, Callable, Mapping, Sequence
 
 import yaml
-from mcap.writer import CompressionType, Writer
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (Channel, ChunkIndex, DataEnd, Footer, Header, Metadata, MetadataIndex, Schema,
+                          Statistics, SummaryOffset)
 
 from ehb_hil.bag import BagError
 
@@ -196,11 +212,163 @@ def write_metadata_yaml(bag_dir: Path, file_name: str, topics: Sequence[TopicRec
     return yaml.safe_dump(info, default_flow_style=False, sort_keys=False).strip()
 
 
-@dataclass
-class _Times:
-    start: int = 2**63 - 1
-    end: int = 0
-    last_flush: float = field(default_factory=time.monotonic)
+_MAGIC = b"\x89MCAP0\r\n"
+#: A Message record's opcode, record length, channel id, sequence, log time and publish time.
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_MESSAGE_FIXED = _MESSAGE_HEAD.size - 9  # the record length counts what follows opcode and length
+_CHUNK_HEAD = struct.Struct("<BQQQQI")   # opcode, length, start, end, uncompressed size, crc
+_CHUNK_TAIL = struct.Struct("<IQ")       # compression "" (its length), records length
+_INDEX_HEAD = struct.Struct("<BQHI")     # MessageIndex: opcode, length, channel id, entries length
+_NO_TIME = 2**63 - 1
+_NATIVE_U64_LE = sys.byteorder == "little" and array("Q").itemsize == 8  # array('Q').tobytes() is '<Q'
+
+
+class _McapFile:
+    """A chunked, uncompressed MCAP file written record by record (see the module docstring).
+
+    Messages go into the open chunk (:attr:`chunk`, a bytearray) and their (log time, offset) pairs
+    into :attr:`indexes` (channel id -> ``array('Q')``); :meth:`close_chunk` writes the chunk record
+    and its message indexes to the stream. The chunk buffer and the index arrays are emptied in
+    place, never replaced, so that callers may keep references to them.
+    """
+
+    def __init__(self, stream: IO[bytes], *, profile: str, library: str) -> None:
+        self.stream = stream
+        self.chunk = bytearray()
+        self.indexes: dict[int, array] = {}
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.channel_counts: dict[int, int] = defaultdict(int)  # messages in closed chunks
+        self.chunk_indexes: list[ChunkIndex] = []
+        self.metadata_indexes: list[MetadataIndex] = []
+        self.start_time = _NO_TIME  # earliest and latest log time of the messages in closed chunks
+        self.end_time = 0
+        builder = RecordBuilder()
+        Header(profile, library).write(builder)
+        stream.write(_MAGIC + builder.end())
+
+    def _append_record(self, record: Any) -> None:
+        builder = RecordBuilder()
+        record.write(builder)
+        self.chunk += builder.end()
+
+    def add_schema(self, name: str, encoding: str, data: bytes) -> int:
+        schema_id = len(self.schemas) + 1
+        schema = self.schemas[schema_id] = Schema(id=schema_id, data=data, encoding=encoding, name=name)
+        self._append_record(schema)  # in the chunk, as mcap's Writer does
+        return schema_id
+
+    def add_channel(self, topic: str, message_encoding: str, schema_id: int, metadata: Mapping[str, str]) -> int:
+        channel_id = len(self.channels) + 1
+        channel = self.channels[channel_id] = Channel(id=channel_id, topic=topic, message_encoding=message_encoding,
+                                                      schema_id=schema_id, metadata=dict(metadata))
+        self._append_record(channel)
+        self.indexes[channel_id] = array("Q")
+        return channel_id
+
+    def add_message(self, channel_id: int, sequence: int, log_time: int, publish_time: int, data: bytes) -> None:
+        """One message into the open chunk (the general path; the hot one is inlined by the caller)."""
+        chunk = self.chunk
+        offset = len(chunk)
+        chunk += _MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence,
+                                    log_time, publish_time)
+        chunk += data
+        index = self.indexes[channel_id]
+        index.append(log_time)
+        index.append(offset)
+
+    def close_chunk(self) -> None:
+        """Write the open chunk and its message indexes (nothing if it holds no message)."""
+        entries = [(channel_id, index) for channel_id, index in self.indexes.items() if index]
+        if not entries:
+            return
+        entries.sort(key=lambda entry: entry[1][1])  # by first message, as mcap's Writer orders them
+        chunk = self.chunk
+        records = bytes(chunk)
+        start = min(min(index[0::2]) for _, index in entries)
+        end = max(max(index[0::2]) for _, index in entries)
+        size = len(records)
+        head = _CHUNK_HEAD.pack(Opcode.CHUNK, 8 + 8 + 8 + 4 + 4 + 8 + size, start, end, size, zlib.crc32(records))
+        chunk_start = self.stream.tell()
+        chunk_record = head + _CHUNK_TAIL.pack(0, size)
+        index_start = chunk_start + len(chunk_record) + size
+        index_offsets: dict[int, int] = {}
+        parts = [chunk_record, records]
+        position = index_start
+        for channel_id, index in entries:
+            body = index.tobytes() if _NATIVE_U64_LE else struct.pack(f"<{len(index)}Q", *index)
+            record = _INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 2 + 4 + len(body), channel_id, len(body)) + body
+            index_offsets[channel_id] = position
+            position += len(record)
+            parts.append(record)
+            self.channel_counts[channel_id] += len(index) // 2
+            del index[:]
+        self.stream.write(b"".join(parts))
+        del chunk[:]
+        self.chunk_indexes.append(ChunkIndex(
+            message_start_time=start, message_end_time=end, chunk_start_offset=chunk_start,
+            chunk_length=len(chunk_record) + size, message_index_offsets=index_offsets,
+            message_index_length=position - index_start, compression="", compressed_size=size,
+            uncompressed_size=size))
+        self.start_time = min(self.start_time, start)
+        self.end_time = max(self.end_time, end)
+
+    def log_time_range(self) -> tuple[int, int]:
+        """(earliest, latest) log time of all messages, the open chunk's too; (0, 0) if none."""
+        start, end = self.start_time, self.end_time
+        for index in self.indexes.values():
+            if index:
+                times = index[0::2]
+                start, end = min(start, min(times)), max(end, max(times))
+        return (start, end) if end else (0, 0)
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """A Metadata record in the data section (the open chunk stays open, as with mcap's Writer)."""
+        builder = RecordBuilder()
+        Metadata(name=name, metadata=dict(data)).write(builder)
+        record = builder.end()
+        offset = self.stream.tell()
+        self.stream.write(record)
+        self.metadata_indexes.append(MetadataIndex(offset=offset, length=len(record), name=name))
+
+    def finish(self) -> None:
+        """Close the open chunk, write the data end, the summary and the footer (as mcap's Writer)."""
+        self.close_chunk()
+        builder = RecordBuilder()
+        DataEnd(0).write(builder)
+        self.stream.write(builder.end())
+        summary_start = self.stream.tell()
+        summary = RecordBuilder()
+        offsets: list[SummaryOffset] = []
+
+        def group(opcode: Opcode, records: Sequence[Any]) -> None:
+            begin = summary.count
+            for record in records:
+                record.write(summary)
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + begin,
+                                         group_length=summary.count - begin))
+
+        counts = self.channel_counts  # in the order of each channel's first message, as mcap's Writer
+        statistics = Statistics(
+            message_count=sum(counts.values()), schema_count=len(self.schemas), channel_count=len(self.channels),
+            attachment_count=0, metadata_count=len(self.metadata_indexes), chunk_count=len(self.chunk_indexes),
+            message_start_time=self.start_time if self.end_time else 0, message_end_time=self.end_time,
+            channel_message_counts=dict(counts))
+        group(Opcode.SCHEMA, list(self.schemas.values()))
+        group(Opcode.CHANNEL, list(self.channels.values()))
+        group(Opcode.STATISTICS, [statistics])
+        group(Opcode.CHUNK_INDEX, self.chunk_indexes)
+        group(Opcode.ATTACHMENT_INDEX, [])
+        group(Opcode.METADATA_INDEX, self.metadata_indexes)
+        summary_offset_start = summary_start + summary.count
+        for offset in offsets:
+            offset.write(summary)
+        data = summary.end()
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start),
+                         zlib.crc32(data))
+        builder = RecordBuilder()
+        Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc).write(builder)
+        self.stream.write(data + builder.end() + _MAGIC)
 
 
 class BagWriter:
@@ -234,17 +402,21 @@ class BagWriter:
         self.file_name = mcap_name(self.path)
         self.flush_period = float(flush_period)
         self.custom_data = dict(custom_data or {})
+        self.chunk_size = int(chunk_size)
         self.topics: dict[str, TopicRecord] = {}
         self._schemas: dict[str, int] = {}
-        self._times = _Times()
         self._closed = False
+        self._flush_period_ns = int(self.flush_period * 1e9)
+        self._last_flush = time.monotonic()
+        # Log time (ns) from which a write flushes: the cheap per-message check against the log time
+        # it already has; the flush_if_due timer (monotonic clock) covers quiet periods and clock jumps.
+        self._flush_due_ns = time.time_ns() + self._flush_period_ns
         try:
             self._stream = open(self.path / self.file_name, "xb")
         except OSError as exc:
             raise BagError(f"cannot create {self.path / self.file_name}: {exc.strerror}") from None
-        self._mcap = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.NONE)
-        self._mcap.start(profile="ros2", library="ehb_hil")
-        self._mcap.flush()
+        self._mcap = _McapFile(self._stream, profile="ros2", library="ehb_hil")
+        self._stream.flush()
 
     # ----------------------------------------------------------------------- topics and messages
     def add_topic(self, name: str, msgtype: str, *, offered_qos: str = "") -> TopicRecord:
@@ -263,9 +435,9 @@ class BagWriter:
             schema_id = self._schemas.get(record.msgtype)
             if schema_id is None:
                 text, _ = message_definition(record.msgtype)
-                schema_id = self._mcap.register_schema(record.msgtype, "ros2msg", text.encode())
+                schema_id = self._mcap.add_schema(record.msgtype, "ros2msg", text.encode())
                 self._schemas[record.msgtype] = schema_id
-            record.channel_id = self._mcap.register_channel(
+            record.channel_id = self._mcap.add_channel(
                 record.name, "cdr", schema_id,
                 {"offered_qos_profiles": record.offered_qos, "topic_type_hash": record.type_hash})
         return record.channel_id
@@ -273,24 +445,57 @@ class BagWriter:
     def write(self, record: TopicRecord, log_time_ns: int, data: bytes) -> None:
         """Append one message (exact CDR bytes) at ``log_time_ns`` (ns since the epoch)."""
         channel = record.channel_id if record.channel_id is not None else self.register(record)
-        self._mcap.add_message(channel, log_time_ns, data, log_time_ns, record.count)
+        self._mcap.add_message(channel, record.count, log_time_ns, log_time_ns, data)
         record.count += 1
-        times = self._times
-        if log_time_ns < times.start:
-            times.start = log_time_ns
-        if log_time_ns > times.end:
-            times.end = log_time_ns
-        if time.monotonic() - times.last_flush >= self.flush_period:
+        self._after_append(log_time_ns)
+
+    def message_writer(self, record: TopicRecord) -> Callable[[bytes, int], None]:
+        """A function ``(data, log_time_ns) -> None`` equivalent to ``write(record, log_time_ns, data)``.
+
+        The recorder's per-message path: the same records as :meth:`write` (sequence = the topic's
+        count, publish time = log time), with everything it needs bound once.
+        """
+        channel = self.register(record)
+        mcap = self._mcap
+        chunk = mcap.chunk
+        index = mcap.indexes[channel]
+        append_index = index.append
+        pack = _MESSAGE_HEAD.pack
+        opcode = int(Opcode.MESSAGE)
+        chunk_size = self.chunk_size
+        after_append = self._after_append
+
+        def write(data: bytes, t: int) -> None:
+            nonlocal chunk
+            sequence = record.count
+            record.count = sequence + 1
+            offset = len(chunk)
+            chunk += pack(opcode, _MESSAGE_FIXED + len(data), channel, sequence, t, t)
+            chunk += data
+            append_index(t)
+            append_index(offset)
+            if len(chunk) > chunk_size or t >= self._flush_due_ns:
+                after_append(t)
+
+        return write
+
+    def _after_append(self, log_time_ns: int) -> None:
+        """Close a full chunk; flush when due (by the log time: no clock read per message)."""
+        if log_time_ns >= self._flush_due_ns:
             self.flush()
+        elif len(self._mcap.chunk) > self.chunk_size:
+            self._mcap.close_chunk()
 
     def flush(self) -> None:
         """Close the open chunk and hand everything to the OS (survives a SIGKILL of this process)."""
-        self._mcap.flush()
-        self._times.last_flush = time.monotonic()
+        self._mcap.close_chunk()
+        self._stream.flush()
+        self._last_flush = time.monotonic()
+        self._flush_due_ns = time.time_ns() + self._flush_period_ns
 
     def flush_if_due(self) -> None:
         """:meth:`flush` if the last one is older than ``flush_period``."""
-        if not self._closed and time.monotonic() - self._times.last_flush >= self.flush_period:
+        if not self._closed and time.monotonic() - self._last_flush >= self.flush_period:
             self.flush()
 
     @property
@@ -317,13 +522,14 @@ class BagWriter:
         try:
             for record in self.topics.values():
                 self.register(record)
-            start, end = (self._times.start, self._times.end) if self._times.end else (0, 0)
+            mcap = self._mcap
+            start, end = mcap.log_time_range()
             info = write_metadata_yaml(self.path, self.file_name, list(self.topics.values()), start, end,
                                        custom_data=self.custom_data)
-            self._mcap.add_metadata("rosbag2", {"serialized_metadata": info})
+            mcap.add_metadata("rosbag2", {"serialized_metadata": info})
             for name, values in (metadata or {}).items():
-                self._mcap.add_metadata(name, {str(k): str(v) for k, v in values.items()})
-            self._mcap.finish()
+                mcap.add_metadata(name, {str(k): str(v) for k, v in values.items()})
+            mcap.finish()
         except OSError as exc:
             raise BagError(f"cannot finish {self.path / self.file_name}: {exc.strerror}") from None
         finally:

@@ -20,6 +20,7 @@ import math
 import numbers
 import os
 import re
+import reprlib
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -32,6 +33,9 @@ __all__ = [
     "ParamValue",
     "ParamError",
     "ParamSpec",
+    "parse_parameters",
+    "read_yaml",
+    "show_value",
     "FTAC_ESTIMATES",
     "FTAC_GAMMA_DEFAULTS",
     "SCHEMA",
@@ -60,6 +64,10 @@ _RATIO_TOLERANCE = 1e-9
 _LEAD_IN_SIGMAS = 6.0
 # Same slack as ReferenceSpec: lead_in = 0.3 must pass for σ = 0.05 although 6*0.05 = 0.30000000000000004.
 _LEAD_IN_RELATIVE_SLACK = 1e-12
+# build_rig and the reference node precompute the whole reference (Reference.table), about 400 bytes and
+# 9 µs per sample: 10^6 samples (1000 s at 1 kHz) take ~9 s and ~400 MB. A longer profile is refused
+# here instead of exhausting the memory (a soak test runs on with plant.run_duration after the profile).
+_MAX_REFERENCE_SAMPLES = 10**6
 
 
 class ParamError(ValueError):
@@ -95,15 +103,47 @@ def _type_noun(value: object) -> str:
     return type(value).__name__
 
 
-def _show(value: object) -> str:
-    """A short one-line repr of a value for a message."""
+class _ShortRepr(reprlib.Repr):
+    """repr() of a YAML tree with bounded work: a few items of a few levels (an aliased tree can hold
+    billions of repeated references, a deep one exceed the recursion limit); mappings keep their order."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.maxlevel = 3
+        self.maxdict = self.maxlist = self.maxtuple = self.maxset = self.maxfrozenset = 6
+        self.maxstring = self.maxlong = self.maxother = _SHOWN_VALUE_CHARS
+
+    def repr1(self, x: object, level: int) -> str:
+        try:
+            return super().repr1(x, level)
+        except Exception:  # e.g. an int beyond sys.get_int_max_str_digits()
+            return f"<{_type_noun(x)}>"
+
+    def repr_dict(self, x: dict, level: int) -> str:
+        if not x:
+            return "{}"
+        if level <= 0:
+            return "{...}"
+        items = [f"{self.repr1(k, level - 1)}: {self.repr1(v, level - 1)}"
+                 for k, v in list(x.items())[: self.maxdict]]
+        return "{" + ", ".join(items + (["..."] if len(x) > self.maxdict else [])) + "}"
+
+
+_SHORT_REPR = _ShortRepr()
+
+
+def show_value(value: object) -> str:
+    """A short one-line repr of a value for a message (bounded for huge ints, deep or aliased trees)."""
     try:
-        text = repr(value)
+        text = _SHORT_REPR.repr(value) if isinstance(value, (dict, list, tuple, set, frozenset)) else repr(value)
     except Exception:  # e.g. an int beyond sys.get_int_max_str_digits(): a message must still form
         text = f"<{_type_noun(value)}>"
     if len(text) > _SHOWN_VALUE_CHARS:
         text = text[: _SHOWN_VALUE_CHARS - 3] + "..."
     return text
+
+
+_show = show_value
 
 
 def _format_number(number: float) -> str:
@@ -507,6 +547,8 @@ _REFERENCE_SPECS: list[ParamSpec] = [
     _positive("duration", 3.0 * math.pi, "Profile length after the lead-in (s)", "s"),
     _clock_mode(),
     _positive("publish_rate", 1000.0, "Realtime: rate at which reference samples are published (Hz)", "Hz"),
+    ParamSpec("wait_for_recorder", False,
+              "Lockstep: answer /clock only once a recorder also subscribes to the reference"),
 ]
 
 
@@ -672,9 +714,10 @@ def _parse_yaml(text: str, shown: str) -> object:
         raise ParamError(f"{shown}:{line}: YAML syntax error: {exc.reason}") from exc
     except yaml.YAMLError as exc:
         raise ParamError(f"{shown}: YAML error: {exc}") from exc
-    except (ValueError, OverflowError, RecursionError) as exc:
+    except (ValueError, OverflowError, RecursionError, AttributeError, IndexError, KeyError, TypeError) as exc:
         # PyYAML's constructors let these through: an int of > 4300 digits, a date like 2001-02-30,
-        # nesting deeper than the interpreter's recursion limit.
+        # nesting deeper than the interpreter's recursion limit, explicit tags on values they cannot
+        # take (!!timestamp x: AttributeError, !!bool maybe: KeyError, !!int '': IndexError).
         raise ParamError(f"{shown}: YAML value cannot be read: {type(exc).__name__}: {exc}") from exc
 
 
@@ -725,6 +768,59 @@ def _parameters_of_document(document: object) -> dict[str, dict[str, ParamValue]
         _flatten_into(node, parameters, "", values)
         result[node] = values
     return result
+
+
+def read_yaml(path: str | os.PathLike[str]) -> object:
+    """The parsed content of a YAML file (``yaml.safe_load``: plain data, no code).
+
+    Raises
+    ------
+    ParamError
+        Unreadable file or YAML error, in one line starting with the path (and line, column).
+    """
+    shown = os.fspath(path)
+    return _parse_yaml(_read_text(path, shown), shown)
+
+
+def parse_parameters(mapping: object, source: str) -> dict[str, dict[str, ParamValue]]:
+    """Validate a mapping ``node -> {name: value}`` (nested maps flatten to dotted names).
+
+    The layout of a params file without its ``ros__parameters`` level, as scenario files hold it.
+
+    Parameters
+    ----------
+    mapping : object
+        The parsed YAML value; None means "nothing set".
+    source : str
+        Where it comes from (file and key), the start of every error message.
+
+    Raises
+    ------
+    ParamError
+        Not a mapping, an unknown node or parameter, or an invalid value.
+    """
+    if mapping is None:
+        return {}
+    try:
+        if not isinstance(mapping, Mapping):
+            raise ParamError(f"expected a mapping of node names to parameters, got {_show(mapping)} "
+                             f"({_type_noun(mapping)})")
+        result: dict[str, dict[str, ParamValue]] = {}
+        for key, body in mapping.items():
+            node = _node_name(key)
+            if node in result:
+                raise ParamError(f"node {node!r} is given twice (as {node!r} and '/{node}')")
+            if body is None:
+                body = {}
+            if not isinstance(body, Mapping):
+                raise ParamError(f"{key}: expected a mapping of parameter names, got {_show(body)} "
+                                 f"({_type_noun(body)})")
+            values: dict[str, ParamValue] = {}
+            _flatten_into(node, body, "", values)
+            result[node] = values
+        return result
+    except ParamError as exc:
+        raise ParamError(f"{source}: {exc}") from None
 
 
 def load_yaml(path: str | os.PathLike[str]) -> dict[str, dict[str, ParamValue]]:
@@ -880,7 +976,8 @@ def load_config(paths: Sequence[str | os.PathLike[str]]) -> RigConfig:
 
 
 def _is_whole(ratio: float) -> bool:
-    return abs(ratio - round(ratio)) <= _RATIO_TOLERANCE
+    # An infinite ratio (1e308 Hz / 1e-300 Hz) is no whole number, and round() would raise on it.
+    return math.isfinite(ratio) and abs(ratio - round(ratio)) <= _RATIO_TOLERANCE
 
 
 def check_consistency(config: Mapping[str, Mapping[str, object]]) -> None:
@@ -898,7 +995,8 @@ def check_consistency(config: Mapping[str, Mapping[str, object]]) -> None:
         Naming both parameters: reference.lead_in < 6·reference.smoothing_sigma;
         reference.smoothing_sigma = 0 with a profile other than raised_cosine;
         plant.sample_rate ≠ controller.control_rate; plant.sample_rate > plant.integration_rate or
-        their ratio not whole; plant.sample_rate / plant.push_rod.pwm_frequency not a whole number ≥ 1.
+        their ratio not whole; plant.sample_rate / plant.push_rod.pwm_frequency not a whole number ≥ 1;
+        (reference.lead_in + reference.duration)·controller.control_rate > 10^6 reference samples.
     """
     full = merge(config)
     plant, controller, reference = full["plant"], full["controller"], full["reference"]
@@ -925,6 +1023,11 @@ def check_consistency(config: Mapping[str, Mapping[str, object]]) -> None:
         raise ParamError(
             f"reference.publish_rate = {shown(publish_rate)} Hz must equal controller.control_rate = "
             f"{shown(control_rate)} Hz: the controller uses one reference sample per cycle")
+    samples = (lead_in + reference["duration"]) * control_rate
+    if samples > _MAX_REFERENCE_SAMPLES:
+        raise ParamError(
+            f"(reference.lead_in + reference.duration)·controller.control_rate = {samples:.6g} reference "
+            f"samples must be <= {_MAX_REFERENCE_SAMPLES}: the whole profile is precomputed")
     integration_rate = plant["integration_rate"]
     substeps = integration_rate / sample_rate
     if substeps < 1.0 - _RATIO_TOLERANCE:

@@ -30,12 +30,14 @@ __all__ = [
     "TOPIC_REFERENCE", "TOPIC_HALL", "TOPIC_PUSH_ROD", "TOPIC_COMMAND", "TOPIC_TRUTH", "TOPIC_CONTROLLER_STATE",
     "TOPIC_DIAGNOSTICS", "TOPIC_CLOCK", "RIG_QOS", "NAN",
     "stamp_from_ns", "stamp_to_ns", "ns_from_seconds", "joint_state", "diagnostic_status",
-    "declare_schema_parameters", "run_node", "StartupError",
+    "declare_schema_parameters", "run_node", "StartupError", "RawPublisher",
 ]
 
 
-# Reliable and deep enough that lockstep never loses a sample to a slow subscriber's first callback.
-RIG_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+# Reliable, and deep enough that no sample is lost to a subscriber that falls behind for a while: a
+# reliable KEEP_LAST writer drops its oldest unacknowledged sample when its history is full, and a
+# recorder starved of CPU (several campaigns on 2 cores) lagged 800 samples behind; 10 s at 1 kHz.
+RIG_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE)
 NAN = float("nan")
 
@@ -58,6 +60,31 @@ def stamp_from_ns(ns: int) -> Time:
 
 def stamp_to_ns(stamp: Time) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+class RawPublisher:
+    """A publisher of serialised messages (bytes) for the per-sample hot paths.
+
+    ``publish(data)`` is the rcl publisher's own ``publish_raw``, bound once: rclpy's
+    ``Publisher.publish`` adds a context manager on the handle and two type checks per call. The
+    nodes are single-threaded and destroy their publishers only after spinning, so nothing can
+    destroy the handle during a publish. Anything else (``get_subscription_count``, ...) is the
+    rclpy publisher's.
+
+    Parameters
+    ----------
+    publisher : rclpy.publisher.Publisher
+        The publisher to wrap.
+    """
+
+    __slots__ = ("publisher", "publish")
+
+    def __init__(self, publisher: Any) -> None:
+        self.publisher = publisher
+        self.publish: Callable[[bytes], None] = publisher.handle.publish_raw
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.publisher, name)
 
 
 def joint_state(stamp: Time, names: Sequence[str], position: Sequence[float],
@@ -174,11 +201,18 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None, prog: str)
     raises. So the signals only set a flag here; the executor spins in short slices until it is set,
     and the node's ``close()`` (final summary) runs while the context is still valid. A
     :class:`StartupError` or :class:`ParamError` ends with one line on stderr and exit status 2.
+
+    A slice is ``spin_until_future_complete`` on a future that never completes, i.e. every event
+    of 0.1 s in one call into the executor: ``spin_once`` returns after each single event, and its
+    Python loop around it (the call, ``context.ok()`` with its lock) cost several µs per message,
+    at up to 7 messages per lockstep step. The flag is set by the Python signal handler, which
+    runs in a callback or when the slice ends, so a signal is noticed within 0.1 s as before.
     """
     import signal
 
     from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
+    from rclpy.task import Future
 
     stop = {"signal": None}
 
@@ -199,7 +233,8 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None, prog: str)
         executor.add_node(node)
         while stop["signal"] is None and context.ok():
             try:
-                executor.spin_once(timeout_sec=0.1)
+                # A new future each slice: rclpy 7.1 never removes the done callback it adds.
+                executor.spin_until_future_complete(Future(), timeout_sec=0.1)
             except (KeyboardInterrupt, ExternalShutdownException):
                 break
         return 0

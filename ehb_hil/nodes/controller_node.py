@@ -53,9 +53,10 @@ from ehb_hil.core.build import build_law, build_observer
 from ehb_hil.core.sensors import push_rod_to_angle
 from ehb_hil.nodes.common import (
     NAN, RIG_QOS, TOPIC_COMMAND, TOPIC_CONTROLLER_STATE, TOPIC_DIAGNOSTICS, TOPIC_HALL, TOPIC_PUSH_ROD,
-    TOPIC_REFERENCE, StartupError, declare_schema_parameters, diagnostic_status, joint_state, run_node,
+    TOPIC_REFERENCE, RawPublisher, StartupError, declare_schema_parameters, diagnostic_status, joint_state, run_node,
     stamp_to_ns,
 )
+from ehb_hil.nodes.plant_node import CdrTemplate
 
 __all__ = ["ControllerNode", "main"]
 
@@ -185,6 +186,18 @@ def decode_reference(buf: bytes) -> tuple[int, tuple[float, float, float, float,
 _DECODE_ERRORS = (ValueError, struct.error, IndexError)
 
 
+def _contiguous_doubles(template: CdrTemplate) -> Any:
+    """``pack_into(buffer, offset, *values)`` for all the float64 slots of ``template`` at once.
+
+    The slots must be consecutive elements of one sequence (8 bytes apart), as the state message's
+    positions are; the values are packed in the template's byte order.
+    """
+    offsets = template.slot_offsets
+    if any(b - a != 8 for a, b in zip(offsets, offsets[1:])):
+        raise RuntimeError("template slots are not consecutive float64 values")
+    return struct.Struct(f"{template.byte_order}{len(offsets)}d").pack_into
+
+
 class _Ring:
     """Preallocated ring of the last ``size`` values of one per-cycle figure, plus its run maximum.
 
@@ -230,11 +243,12 @@ class ControllerNode(Node):
     """ROS 2 node ``controller``: observer + control law, in lockstep or realtime.
 
     Parameters are the schema's ``controller`` node (:data:`ehb_hil.core.params.SCHEMA`), declared
-    through :func:`declare_schema_parameters`; a bad value raises :class:`StartupError`.
+    through :func:`declare_schema_parameters`; a bad value raises :class:`StartupError`. ``kwargs``
+    go to :class:`rclpy.node.Node` (e.g. ``context`` and ``parameter_overrides`` for tests).
     """
 
-    def __init__(self) -> None:
-        super().__init__(_NODE_NAME)
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(_NODE_NAME, **kwargs)
         try:
             params = declare_schema_parameters(self, _NODE_NAME)
             try:
@@ -303,15 +317,22 @@ class ControllerNode(Node):
         self._diag_perf_mark = time.perf_counter()
         self._start_perf = self._diag_perf_mark
 
-        # ---- messages, reused every cycle (publish serialises at once; position arrays are
-        # array.array('d') written in place, which skips the per-element checks of the setters).
-        self._command_msg = joint_state(Time(), ("motor",), (NAN,), effort=(0.0,))
+        # ---- messages, serialised once (CdrTemplate): each cycle patches the stamp and the values
+        # in place and publishes the bytes. rclpy's conversion of a Python JointState (the state
+        # message has ~25 names) cost more per cycle than the observer and the law together.
+        command = joint_state(Time(), ("motor",), (NAN,), effort=(0.0,))
+        self._command_cdr = CdrTemplate(command, stamps=[command.header.stamp], slots=[(command.effort, 0)])
+        self._command_cdr.set(0, 0.0)  # the command before the first cycle: 0 N·m, stamp 0
+        self._command_bytes = self._command_cdr.payload()
         labels = tuple(self._law.telemetry_labels)
-        self._state_msg = joint_state(Time(), _STATE_NAMES + labels,
-                                      (NAN,) * (len(_STATE_NAMES) + len(labels)))
+        n_state = len(_STATE_NAMES) + len(labels)
+        state = joint_state(Time(), _STATE_NAMES + labels, (NAN,) * n_state)
+        self._state_cdr = CdrTemplate(state, stamps=[state.header.stamp],
+                                      slots=[(state.position, i) for i in range(n_state)])
+        self._state_values = _contiguous_doubles(self._state_cdr)
 
-        self._command_pub = self.create_publisher(JointState, TOPIC_COMMAND, RIG_QOS)
-        self._state_pub = self.create_publisher(JointState, TOPIC_CONTROLLER_STATE, RIG_QOS)
+        self._command_pub = RawPublisher(self.create_publisher(JointState, TOPIC_COMMAND, RIG_QOS))
+        self._state_pub = RawPublisher(self.create_publisher(JointState, TOPIC_CONTROLLER_STATE, RIG_QOS))
         self._diag_pub = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, RIG_QOS)
         if self._mode == "lockstep":
             hall_cb, rod_cb, ref_cb = self._on_hall_lockstep, self._on_rod_lockstep, self._on_ref_lockstep
@@ -476,7 +497,7 @@ class ControllerNode(Node):
         self._control(k * self._dt, s, hall_ok, rod_ok, rx)
 
     def _republish(self) -> None:
-        if self._publish(self._command_pub, self._command_msg):
+        if self._publish(self._command_pub, self._command_bytes):
             self._republished += 1
 
     def _publish(self, publisher: Any, msg: Any) -> bool:
@@ -629,11 +650,12 @@ class ControllerNode(Node):
         self._compute.add(done - start)
 
         sec, nsec = divmod(stamp_ns, _NS_PER_S)
-        msg = self._command_msg
-        msg.header.stamp.sec = sec
-        msg.header.stamp.nanosec = nsec
-        msg.effort[0] = u
-        if not self._publish(self._command_pub, msg):
+        command = self._command_cdr
+        buffer = command.buffer
+        command.pack_stamp(buffer, command.stamp_offsets[0], sec, nsec)
+        command.pack_double(buffer, command.slot_offsets[0], u)
+        payload = self._command_bytes = bytes(buffer)
+        if not self._publish(self._command_pub, payload):
             return
         published = time.perf_counter()
         if now_ns is None:
@@ -642,14 +664,11 @@ class ControllerNode(Node):
             self._latency.add((now_ns - max(self._hall_ns, self._rod_ns)) * 1e-9 + (published - ref_perf))
         self._u_prev = u
 
-        state = self._state_msg
-        state.header.stamp.sec = sec
-        state.header.stamp.nanosec = nsec
-        position = state.position
-        position[0], position[1], position[2], position[3] = x_hat
-        for i, value in enumerate(self._law.telemetry(), 4):
-            position[i] = value
-        self._publish(self._state_pub, state)
+        state = self._state_cdr
+        buffer = state.buffer
+        state.pack_stamp(buffer, state.stamp_offsets[0], sec, nsec)
+        self._state_values(buffer, state.slot_offsets[0], *x_hat, *self._law.telemetry())
+        self._publish(self._state_pub, bytes(buffer))
 
         self._cycles += 1
         if faults:

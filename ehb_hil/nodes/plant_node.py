@@ -49,7 +49,7 @@ from ehb_hil.core.build import build_hall, build_plant, build_push_rod
 from ehb_hil.core.params import ParamError, check_consistency
 from ehb_hil.nodes.common import (
     NAN, RIG_QOS, TOPIC_CLOCK, TOPIC_COMMAND, TOPIC_DIAGNOSTICS, TOPIC_HALL, TOPIC_PUSH_ROD, TOPIC_TRUTH,
-    StartupError, declare_schema_parameters, diagnostic_status, joint_state, ns_from_seconds, run_node,
+    RawPublisher, StartupError, declare_schema_parameters, diagnostic_status, joint_state, ns_from_seconds, run_node,
     stamp_from_ns,
 )
 
@@ -174,7 +174,7 @@ class CdrTemplate:
         for i, (values, index) in enumerate(slots):
             values[index] = _sentinel_double(i)
         data = self._zero_padding(serialize_message(msg), msg)
-        order = _cdr_endianness(data)
+        order = self.byte_order = _cdr_endianness(data)  # struct's '<' or '>'
         self._stamp = struct.Struct(order + "iI")
         self._double = struct.Struct(order + "d")
         self.stamp_offsets = tuple(self._find(data, self._stamp.pack(_SENTINEL_SEC - i, _SENTINEL_NANOSEC + i))
@@ -361,9 +361,9 @@ class PlantNode(Node):
         clock_msg = ClockMsg()
         self._clock_cdr = CdrTemplate(clock_msg, stamps=[clock_msg.clock])
         self._hall_bytes = self._push_rod_bytes = self._clock_bytes = b""
-        self._hall_pub = self.create_publisher(JointState, TOPIC_HALL, RIG_QOS)
-        self._push_rod_pub = self.create_publisher(JointState, TOPIC_PUSH_ROD, RIG_QOS)
-        self._truth_pub = self.create_publisher(JointState, TOPIC_TRUTH, RIG_QOS)
+        self._hall_pub = RawPublisher(self.create_publisher(JointState, TOPIC_HALL, RIG_QOS))
+        self._push_rod_pub = RawPublisher(self.create_publisher(JointState, TOPIC_PUSH_ROD, RIG_QOS))
+        self._truth_pub = RawPublisher(self.create_publisher(JointState, TOPIC_TRUTH, RIG_QOS))
         self._diag_pub = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, RIG_QOS)
 
         # Wall-clock housekeeping runs on the steady clock: it works with or without use_sim_time
@@ -379,7 +379,7 @@ class PlantNode(Node):
         if self._mode == "lockstep":
             self._resend_period: float = p["lockstep_resend_period"]
             self._wait_for_recorder: bool = p["wait_for_recorder"]
-            self._clock_pub = self.create_publisher(ClockMsg, TOPIC_CLOCK, RIG_QOS)
+            self._clock_pub = RawPublisher(self.create_publisher(ClockMsg, TOPIC_CLOCK, RIG_QOS))
             # raw: the wire bytes, read by command_from_cdr (no Python message per sample).
             self._command_sub = self.create_subscription(JointState, TOPIC_COMMAND, self._on_command_lockstep,
                                                          RIG_QOS, raw=True)
@@ -560,17 +560,26 @@ class PlantNode(Node):
         self._cpu_start = time.process_time()
         self._next_sample()
 
-    def _next_sample(self) -> None:
-        """Measure sample k and publish it, or finish the run."""
+    def _next_sample(self, truth: bytes | None = None) -> None:
+        """Measure sample k and publish it, or finish the run.
+
+        ``truth`` (the /ehb/truth of sample k − 1, only a recorder's) is published after sample k:
+        the other nodes wait for sample k, not for it, so its publish is off the lockstep's path. At
+        the end of the run it is published before the run is reported complete.
+        """
         k = self._k
         if self._k_stop is not None and k >= self._k_stop:
+            if truth is not None:
+                self._truth_pub.publish(truth)
             self._complete()
             return
         t = k / self._rate
         ns = ns_from_seconds(t)
         self._sec, self._nanosec = divmod(ns, _NS_PER_S)
         self._stamp_all(ns)
-        if not self._measure(t):
+        if not self._measure(t):  # diverged (reported): no sample k, but the truth of k − 1
+            if truth is not None:
+                self._truth_pub.publish(truth)
             return
         self._clock_bytes = self._clock_cdr.payload()
         self._transmitted = self._plant.transmitted_torque
@@ -578,6 +587,8 @@ class PlantNode(Node):
         if self._dropout(t):
             self._dropped += 1
         self._publish_sample()
+        if truth is not None:
+            self._truth_pub.publish(truth)
 
     def _publish_sample(self) -> None:
         """/clock then the cached sensor messages of the current sample."""
@@ -604,13 +615,14 @@ class PlantNode(Node):
             self._update_level()
         plant = self._plant
         plant.step(u, self._dt)
-        # Truth of sample k: the state the sensors saw and the torque held from t_k to t_{k+1}.
-        self._truth_pub.publish(self._truth_payload(self._x, self._transmitted, plant.applied_torque))
+        # Truth of sample k: the state the sensors saw and the torque held from t_k to t_{k+1}
+        # (published by _next_sample right after sample k + 1).
+        truth = self._truth_payload(self._x, self._transmitted, plant.applied_torque)
         if self._applied == 0:
             self._wall_first_command = time.monotonic()
         self._applied += 1
         self._k += 1
-        self._next_sample()
+        self._next_sample(truth)
 
     # ------------------------------------------------------------------------------ realtime
     def _on_command_realtime(self, data: bytes) -> None:

@@ -15,10 +15,13 @@ ROS parameters (its own, not in the schema):
     Longest time between flushes of the MCAP file: a SIGKILL loses about this much.
 
 Subscriptions are ``raw=True`` (the exact wire bytes are stored), reliable, volatile, keep-last
-10,000 deep so that lockstep bursts are queued by the middleware rather than lost. The log time is
-the receive time (wall clock, ns since the epoch: rosbag2's convention); each message's header keeps
-its sample time. SIGINT/SIGTERM close the bag cleanly (``metadata.yaml``, ``run.yaml``, MCAP summary)
-and print the per-topic counts; after a SIGKILL, ``ehb-hil bag repair`` rebuilds the bag.
+10,000 deep so that lockstep bursts are queued by the middleware rather than lost. Their queues are
+taken every :data:`POLL_PERIOD` (5 ms) rather than dispatched message by message by the executor (at
+7 messages per lockstep step the dispatch cost more than the writing). The log time is the receive
+time (the middleware's reception timestamp, wall clock, ns since the epoch: rosbag2's convention);
+each message's header keeps its sample time. SIGINT/SIGTERM close the bag cleanly (``metadata.yaml``,
+``run.yaml``, MCAP summary) and print the per-topic counts; after a SIGKILL, ``ehb-hil bag repair``
+rebuilds the bag.
 """
 
 from __future__ import annotations
@@ -29,9 +32,10 @@ import os
 import struct
 import subprocess
 import time
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import yaml
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
@@ -61,6 +65,22 @@ KNOWN_TYPES: dict[str, str] = {
     "/clock": "rosgraph_msgs/msg/Clock",
 }
 DISCOVERY_PERIOD = 1.0  # s
+#: How often the recorded topics' queues are taken (s of wall time); they hold 10,000 messages each.
+POLL_PERIOD = 0.005
+
+
+@dataclass
+class _Polled:
+    """A recorded topic: its subscription, bag topic, the writer's function for it, the truth tap."""
+
+    subscription: Any
+    record: TopicRecord
+    write: Callable[[bytes, int], None] | None  # BagWriter.message_writer, from the first message on
+    keep_head: Callable[[bytes], None] | None
+
+
+def _never_called(_data: bytes) -> None:
+    """The recorded subscriptions' callback: :meth:`RecorderNode._poll` takes their messages instead."""
 
 
 def _message_class(msgtype: str) -> type:
@@ -151,7 +171,9 @@ class RecorderNode(Node):
         self.node_parameters: dict[str, dict[str, Any]] = {}
         self._parameter_clients: dict[str, Any] = {}
         self._parameters_pending: set[str] = set()
-        self._truth_stamps: list[int] = []
+        # The first 12 bytes (encapsulation + header.stamp) of every /ehb/truth message received.
+        self._truth_heads = bytearray()
+        self._polled: list[_Polled] = []
         self._closed = False
         # /diagnostics last: a publisher that delivered one knows the earlier subscriptions (test_nodes.Probe).
         order = sorted(self.requested, key=lambda t: t == "/diagnostics")
@@ -161,6 +183,7 @@ class RecorderNode(Node):
         self._write_run_yaml("recording")
         self._discover()
         self.create_timer(DISCOVERY_PERIOD, self._discover)
+        self.create_timer(POLL_PERIOD, self._poll)
         self.create_timer(self.writer.flush_period / 2, self.writer.flush_if_due)
         self.get_logger().info(f"recording {len(self._recorded)} topic(s) to {self.writer.path}")
 
@@ -189,27 +212,59 @@ class RecorderNode(Node):
             self.get_logger().warning(f"cannot record {topic} ({msgtype}): {exc}")
             self._recorded[topic] = None
             return
-        state = {"first": True}
-        write = self.writer.write
-        now_ns = time.time_ns
-        truth = self._truth_stamps if topic == TRUTH_TOPIC else None
+        subscription = self._recorded[topic] = self.create_subscription(
+            msg_class, topic, _never_called, RECORDER_QOS, raw=True,
+            event_callbacks=SubscriptionEventCallbacks(
+                matched=lambda info: self.get_logger().info(f"{topic}: {info.current_count} publisher(s) matched")))
+        self._polled.append(_Polled(subscription, record, None,
+                                    self._truth_heads.extend if topic == TRUTH_TOPIC else None))
 
-        def on_message(data: bytes) -> None:
-            if state["first"]:
-                state["first"] = False
-                self._update_qos(record)
-            write(record, now_ns(), data)
-            if truth is not None:
-                stamp = header_stamp_ns(data)
-                if stamp is not None:
-                    truth.append(stamp)
+    @property
+    def subscriptions(self) -> Iterator[Any]:
+        """The subscriptions the executor dispatches: not the recorded ones, which :meth:`_poll` takes."""
+        polled = {entry.subscription for entry in getattr(self, "_polled", ())}
+        return (s for s in super().subscriptions if s not in polled)
 
-        def on_matched(info: Any) -> None:
-            self.get_logger().info(f"{topic}: {info.current_count} publisher(s) matched")
+    def _poll(self, limit: int = 1 << 62) -> int:
+        """Write every message the middleware queues for the recorded topics (the poll timer, and at close).
 
-        self._recorded[topic] = self.create_subscription(
-            msg_class, topic, on_message, RECORDER_QOS, raw=True,
-            event_callbacks=SubscriptionEventCallbacks(matched=on_matched))
+        Taking a topic's queue in one go costs a fraction of the executor's per-message dispatch
+        (a wake-up of this thread, a Python callback and ~10 attribute lookups per message). The log
+        time is the middleware's receive time of each message (``received_timestamp``, ns since the
+        epoch), so polling does not delay it.
+
+        Returns
+        -------
+        int
+            Messages taken.
+        """
+        taken = 0
+        for entry in self._polled:
+            taken += self._take(entry, limit - taken)
+        return taken
+
+    def _take(self, entry: _Polled, limit: int) -> int:
+        """Write up to ``limit`` queued messages of one recorded topic; returns how many."""
+        subscription = entry.subscription
+        handle = subscription.handle
+        take, msg_type, write, keep_head = handle.take_message, subscription.msg_type, entry.write, entry.keep_head
+        taken = 0
+        with handle:
+            while taken < limit:
+                got = take(msg_type, True)
+                if got is None:
+                    break
+                if write is None:
+                    # The first message: the publishers' QoS is known now, and goes into the MCAP
+                    # channel, which is registered with it (rosbags matches it with metadata.yaml).
+                    self._update_qos(entry.record)
+                    write = entry.write = self.writer.message_writer(entry.record)
+                data = got[0]
+                write(data, got[1].get("received_timestamp") or time.time_ns())
+                if keep_head is not None and len(data) >= 12:
+                    keep_head(data[:12])  # encapsulation + header.stamp, decoded by truth_stamps()
+                taken += 1
+        return taken
 
     def _update_qos(self, record: TopicRecord) -> None:
         """Store the QoS the topic's publishers offer (as rosbag2 does), once they are known."""
@@ -273,22 +328,20 @@ class RecorderNode(Node):
             Messages taken.
         """
         taken = 0
-        for subscription in self._recorded.values():
-            if subscription is None:
-                continue
+        for entry in self._polled:
             try:
-                with subscription.handle:
-                    while taken < limit:
-                        got = subscription.handle.take_message(subscription.msg_type, subscription.raw)
-                        if got is None:
-                            break
-                        subscription.callback(got[0])
-                        taken += 1
+                taken += self._take(entry, limit - taken)
             except Exception as exc:  # the context is going away: keep what was written
-                self.get_logger().warning(f"draining {subscription.topic_name} at close: {exc}")
+                self.get_logger().warning(f"draining {entry.record.name} at close: {exc}")
         return taken
 
     # ----------------------------------------------------------------------- end
+    def truth_stamps(self) -> list[int]:
+        """``header.stamp`` (ns) of each /ehb/truth message received, in order (unreadable ones left out)."""
+        heads = self._truth_heads
+        stamps = (header_stamp_ns(bytes(heads[i:i + 12])) for i in range(0, len(heads) - 11, 12))
+        return [s for s in stamps if s is not None]
+
     def run_metadata(self, status: str) -> dict[str, Any]:
         """What ``run.yaml`` holds: test, clock mode, git revision, wall times, counts, drops."""
         end = time.time()
@@ -302,7 +355,7 @@ class RecorderNode(Node):
             "duration_wall_s": None if status == "recording" else round(end - self.start_wall, 3),
             "bag": self.writer.file_name,
             "message_counts": self.writer.counts,
-            "truth_drops": truth_drops(self._truth_stamps) if status != "recording" else None,
+            "truth_drops": truth_drops(self.truth_stamps()) if status != "recording" else None,
             "parameters": self.node_parameters,
             "pid": os.getpid(),
         }

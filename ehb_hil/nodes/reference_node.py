@@ -35,8 +35,8 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from ehb_hil.core.build import build_reference
 from ehb_hil.core.params import ParamError, check_consistency
 from ehb_hil.nodes.common import (
-    NAN, RIG_QOS, TOPIC_CLOCK, TOPIC_DIAGNOSTICS, TOPIC_REFERENCE, StartupError, declare_schema_parameters,
-    diagnostic_status, run_node, stamp_from_ns,
+    NAN, RIG_QOS, TOPIC_CLOCK, TOPIC_DIAGNOSTICS, TOPIC_REFERENCE, RawPublisher, StartupError,
+    declare_schema_parameters, diagnostic_status, run_node, stamp_from_ns,
 )
 from ehb_hil.nodes.plant_node import CdrTemplate, node_clock_reader
 
@@ -148,11 +148,14 @@ class ReferenceNode(Node):
                                 slots=[(point.positions, 0), (point.velocities, 0), (point.accelerations, 0),
                                        (point.effort, 0), (point.effort, 1), (point.effort, 2)])
         self._stamp_ns = 0       # header stamp of the latest sample (integer ns)
-        self._publisher = self.create_publisher(JointTrajectory, TOPIC_REFERENCE, RIG_QOS)
+        self._publisher = RawPublisher(self.create_publisher(JointTrajectory, TOPIC_REFERENCE, RIG_QOS))
         self._diag_pub = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, RIG_QOS)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._diag_timer = self.create_timer(_DIAGNOSTICS_PERIOD, self._on_diagnostics, clock=self._steady)
 
+        # Lockstep with a recorder: samples are answered only once the recorder hears them too (the
+        # plant resends an unanswered /clock sample, so nothing is lost by ignoring early ones).
+        self._subscribers_needed = 2 if p["wait_for_recorder"] and self._mode == "lockstep" else 0
         if self._mode == "lockstep":
             # raw: the stamp is read from the wire bytes (no Python message per sample).
             self._clock_sub = self.create_subscription(ClockMsg, TOPIC_CLOCK, self._on_clock, RIG_QOS, raw=True)
@@ -190,6 +193,11 @@ class ReferenceNode(Node):
         self._published += 1
 
     def _on_clock(self, data: bytes) -> None:
+        if self._subscribers_needed:
+            if self._publisher.get_subscription_count() < self._subscribers_needed:
+                return
+            self._subscribers_needed = 0
+            self.get_logger().info("the controller and a recorder subscribe: answering /clock")
         sec, nanosec = clock_from_cdr(data)
         ns = sec * _NS_PER_S + nanosec
         t = ns * 1e-9

@@ -1,0 +1,822 @@
+"""``ehb-hil campaign``: run a scenario's tests on the emulated rig, record, score and report them.
+
+Plain Python orchestration, no launch files. For each test:
+
+1. the test's parameters (:func:`~ehb_hil.campaign.scenario.configure_tests`) go into
+   ``<test>/params.yaml``, a ROS 2 params file for plant, controller and reference;
+2. a ROS domain id is reserved for the test (:func:`~ehb_hil.rig_processes.reserve_domain_id`: an
+   ``flock`` per id, so concurrent campaigns never share one), with localhost discovery and
+   ``ROS_LOG_DIR`` in ``<test>/logs``;
+3. ``reference``, ``controller``, ``plant`` and ``recorder`` start as separate processes through the
+   installed ``ehb-hil`` executable. A probe node in this process listens to ``/diagnostics`` only:
+   the plant reports ``running`` once every node has discovered every other (the plant's start
+   gate, with ``wait_for_recorder``), then its simulated time, then ``complete``. No fixed sleeps;
+4. the nodes are stopped in order (reference, controller, plant, then the recorder with SIGINT,
+   waiting for it to close the bag); a bag left by a killed recorder is repaired;
+5. the bag is scored (:func:`~ehb_hil.bag.score.score_run`), its figures and report written.
+
+A node that exits or stops making progress fails its test with the node's name and its last log
+lines; the others are stopped, the bag kept, and the campaign goes on. ``summary.json`` is rewritten
+after each test, so an interrupted campaign keeps what it finished.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import shutil
+import signal as signal_module
+import sys
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import yaml
+
+from ehb_hil.campaign import CampaignError
+from ehb_hil.campaign.claims import SETTLING_TIME, evaluate_claims, settling_key
+from ehb_hil.campaign.scenario import (Scenario, ScenarioTest, load_scenario, resolve_tests, run_duration,
+                                       configure_tests)
+from ehb_hil.rig_processes import NodeSpec, Rig, probe_context, reserve_domain_id
+
+if TYPE_CHECKING:
+    from rclpy.task import Future
+
+__all__ = ["CampaignOptions", "run_campaign", "run_test", "node_executable", "main", "campaign_main"]
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+#: Stop order at the end of a test; the recorder last, so it sees everything the others published.
+STOP_ORDER = ("reference", "controller", "plant", "recorder")
+_RIG_NODES = ("plant", "controller", "reference")
+_STATUS_PREFIX = "ehb_hil/"
+_LOG_TAIL = 12
+
+
+@dataclass
+class CampaignOptions:
+    """How a campaign runs (the command-line options, with their defaults).
+
+    Attributes
+    ----------
+    startup_timeout : float
+        Wall time allowed from starting the processes to the plant's first step (s).
+    stall_timeout : float
+        Wall time without simulated-time progress after which the test fails as hung (s).
+    stop_timeout : float
+        Wall time each node has to exit after SIGINT before it is killed (s); the recorder gets
+        twice as long (it closes the bag).
+    jobs : int
+        Tests run at once (lockstep only; each on its own domain). Realtime runs one at a time.
+    live : bool or None
+        Live progress line: None = only on a terminal.
+    """
+
+    startup_timeout: float = 60.0
+    stall_timeout: float = 15.0
+    stop_timeout: float = 5.0
+    jobs: int = 1
+    live: bool | None = None
+
+
+# ------------------------------------------------------------------------------------------ output
+class Progress:
+    """Start and end lines per test, and one live line (simulated time, real-time factor)."""
+
+    def __init__(self, stream: Any = None, live: bool | None = None) -> None:
+        self.stream = stream or sys.stdout
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.live = self.tty if live is None else live
+        self._lock = threading.Lock()
+        self._states: dict[str, str] = {}
+        self._last_plain = 0.0
+        self._shown = False
+
+    def _clear(self) -> None:
+        if self._shown and self.tty:
+            self.stream.write("\r\033[K")
+        self._shown = False
+
+    def line(self, text: str) -> None:
+        with self._lock:
+            self._clear()
+            self.stream.write(text + "\n")
+            self.stream.flush()
+
+    def update(self, test: str, text: str | None) -> None:
+        with self._lock:
+            if text is None:
+                self._states.pop(test, None)
+            else:
+                self._states[test] = text
+            if not self.live or not self._states:
+                return
+            summary = " | ".join(f"{name} {state}" for name, state in self._states.items())
+            if self.tty:
+                self.stream.write("\r\033[K  " + summary)
+                self._shown = True
+            elif time.monotonic() - self._last_plain >= 5.0:
+                self.stream.write("  " + summary + "\n")
+                self._last_plain = time.monotonic()
+            self.stream.flush()
+
+
+def _default_out(scenario: str) -> Path:
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    base = Path("bags") / f"{scenario}-{stamp}"
+    candidate, n = base, 1
+    while candidate.exists():
+        n += 1
+        candidate = base.with_name(f"{base.name}-{n}")
+    return candidate
+
+
+def prepare_out_dir(out: Path, *, force: bool) -> Path:
+    """Create the campaign's output directory; refuse a non-empty one unless ``force``; prove it writable."""
+    if out.exists() and not out.is_dir():
+        raise CampaignError(f"--out {out}: exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()):
+        if not force:
+            raise CampaignError(f"--out {out}: exists and is not empty (use --force to replace it)")
+        shutil.rmtree(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise CampaignError(f"--out {out}: cannot write there: {exc.strerror or exc}") from None
+    return out
+
+
+def _nested(values: Mapping[str, Any]) -> dict[str, Any]:
+    """Dotted names as nested maps: the params-file layout rcl flattens back."""
+    tree: dict[str, Any] = {}
+    for name, value in values.items():
+        *groups, leaf = name.split(".")
+        node = tree
+        for group in groups:
+            node = node.setdefault(group, {})
+        node[leaf] = value
+    return tree
+
+
+def write_params_file(config: Mapping[str, Mapping[str, Any]], path: Path) -> Path:
+    """The full parameter set of plant, controller and reference as one ROS 2 params file."""
+    document = {node: {"ros__parameters": _nested(config[node])} for node in _RIG_NODES}
+    path.write_text("# Written by ehb-hil campaign: the complete parameters of this test.\n"
+                    + yaml.safe_dump(document, sort_keys=False))
+    return path
+
+
+def node_executable() -> list[str]:
+    """The installed ``ehb-hil`` next to this interpreter (``python -m ehb_hil.cli`` if there is none)."""
+    script = Path(sys.executable).parent / "ehb-hil"
+    if script.is_file() and os.access(script, os.X_OK):
+        return [str(script)]
+    return [sys.executable, "-m", "ehb_hil.cli"]
+
+
+def _json_default(value: Any) -> Any:
+    import numpy as np
+
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def _clean(value: Any) -> Any:
+    """NaN/inf as None, recursively (summary.json is strict JSON)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Mapping):
+        return {str(k): _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    return value
+
+
+def _float_value(values: Mapping[str, str], key: str) -> float | None:
+    try:
+        value = float(values[key])
+    except (KeyError, TypeError, ValueError):
+        return None
+    return value if math.isfinite(value) and value > 0 else None
+
+
+def _signal_name(code: int | None) -> str:
+    if code is None:
+        return "running"
+    if code < 0:
+        with contextlib.suppress(ValueError):
+            return f"killed by {signal_module.Signals(-code).name}"
+    return f"exit status {code}"
+
+
+# ------------------------------------------------------------------------------------------ one test
+@dataclass
+class _Watch:
+    """What the probe has heard on /diagnostics."""
+
+    state: str | None = None
+    sim_time: float = 0.0
+    steps_per_s: list[float] = field(default_factory=list)
+    mean_steps_per_s: float | None = None
+    last_seen: dict[str, float] = field(default_factory=dict)
+    last_values: dict[str, dict[str, str]] = field(default_factory=dict)
+
+
+def _diagnostics_probe(context: Any, test: str, watch: _Watch, *, clock: bool = False) -> tuple[Any, Any]:
+    """A node of this process hearing /diagnostics (and /clock, for faults timed in simulated time).
+
+    /clock comes once per sample in lockstep: it is subscribed only when a test has timed faults,
+    raw, so that hearing it costs a few µs per message.
+    """
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+
+    from ehb_hil.nodes.common import RIG_QOS
+
+    node = rclpy.create_node(f"campaign_probe_{test}", context=context, start_parameter_services=False)
+
+    def on_diagnostics(message: DiagnosticArray) -> None:
+        now = time.monotonic()
+        for status in message.status:
+            if not status.name.startswith(_STATUS_PREFIX):
+                continue
+            name = status.name[len(_STATUS_PREFIX):]
+            values = {kv.key: kv.value for kv in status.values}
+            watch.last_seen[name] = now
+            watch.last_values[name] = values
+            if name == "plant":
+                watch.state = values.get("state", watch.state)
+                with contextlib.suppress(ValueError, TypeError):
+                    watch.sim_time = max(watch.sim_time, float(values.get("sim_time", watch.sim_time)))
+                with contextlib.suppress(ValueError, TypeError):
+                    rate = float(values.get("steps_per_second", "nan"))
+                    if math.isfinite(rate) and watch.state == "running":
+                        watch.steps_per_s.append(rate)
+                with contextlib.suppress(ValueError, TypeError):
+                    watch.mean_steps_per_s = float(values.get("mean_steps_per_second", "nan"))
+
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, RIG_QOS)
+    if clock:
+        import struct
+
+        from rosgraph_msgs.msg import Clock
+
+        unpack = struct.Struct("<iI").unpack_from
+
+        def on_clock(data: bytes) -> None:
+            if len(data) >= 12 and data[1] == 1:  # little-endian CDR: builtin_interfaces/Time after the header
+                sec, nanosec = unpack(data, 4)
+                t = sec + nanosec * 1e-9
+                if t > watch.sim_time:
+                    watch.sim_time = t
+
+        # Only the latest time matters: best effort, depth 1, so the probe never works through a backlog.
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        latest = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+        node.create_subscription(Clock, "/clock", on_clock, latest, raw=True)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    return node, executor
+
+
+def _node_specs(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], params: Path, bag: Path,
+                mode: str) -> list[NodeSpec]:
+    exe = node_executable()
+    lockstep = mode == "lockstep"
+    duration = run_duration(config)
+    specs = {
+        "reference": NodeSpec("reference", command=exe + ["reference"], params_files=[params],
+                              parameters={"wait_for_recorder": lockstep}),
+        "controller": NodeSpec("controller", command=exe + ["controller"], params_files=[params],
+                               parameters={"wait_for_recorder": lockstep}),
+        "plant": NodeSpec("plant", command=exe + ["plant"], params_files=[params],
+                          parameters={"wait_for_recorder": lockstep, "run_duration": duration}),
+        "recorder": NodeSpec("recorder", command=exe + ["recorder"],
+                             parameters={"output": str(bag), "test_name": test.name, "clock_mode": mode}),
+    }
+    return [specs[name] for name in STOP_ORDER]
+
+
+def _settling_figures(data: Any, score: Mapping[str, Any], bands: Sequence[float]) -> dict[str, float | None]:
+    import numpy as np
+
+    from ehb_hil.core.metrics import compute_metrics
+
+    figures: dict[str, float | None] = {}
+    u = np.where(np.isfinite(data.u_command), data.u_command, data.u_applied)
+    for band in bands:
+        metrics = compute_metrics(data.t, data.x1, data.x_d, data.r, u, profile_start=score["profile_start"],
+                                  band=band)
+        figures[settling_key(band)] = metrics["time_in_band_0p1"]
+    return figures
+
+
+def _score_test(test: ScenarioTest, bag: Path, bands: Sequence[float]) -> dict[str, Any]:
+    """Score a test's bag here (a fraction of a second); its figures are drawn by :class:`FigureWorker`."""
+    from ehb_hil.bag import BagError
+    from ehb_hil.bag.reader import read_run
+    from ehb_hil.bag.score import score_run
+
+    try:
+        data = read_run(bag)
+        score = score_run(data, thresholds=test.thresholds)
+    except BagError as exc:
+        return {"score": None, "score_error": str(exc)}
+    return {"score": score, "figures": _settling_figures(data, score, bands)}
+
+
+def draw_test_figures(bag: str, test_dir: str, thresholds: Any) -> dict[str, str]:
+    """A test's figures and its report.md (run in the figure worker process); figure name -> PNG path."""
+    from ehb_hil.bag.figures import run_figures
+    from ehb_hil.bag.reader import read_run
+    from ehb_hil.bag.report import write_report
+    from ehb_hil.bag.score import score_run
+
+    data = read_run(bag)
+    score = score_run(data, thresholds=thresholds)
+    figures = {k: str(v) for k, v in run_figures(data, Path(test_dir) / "figures", score=score).items()}
+    write_report(score, Path(test_dir) / "report.md", figures=figures)
+    return figures
+
+
+def draw_comparison(bags: Sequence[str], out_dir: str) -> dict[str, str]:
+    """Overlay figures and table of several bags (figure worker process); the written files."""
+    from ehb_hil.bag.figures import compare
+
+    return compare(list(bags), out_dir)["files"]
+
+
+class FigureWorker:
+    """Draws figures in a process of its own while the next test runs.
+
+    matplotlib costs seconds per test, on the CPU the lockstep loop leaves idle. A spawned process
+    (not forked: this process runs rclpy's threads) imports matplotlib once for the whole campaign.
+    """
+
+    def __init__(self) -> None:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+        self._pool.submit(_warm_up)
+
+    def submit(self, function: Any, *args: Any) -> Any:
+        return self._pool.submit(function, *args)
+
+    def close(self, *, cancel: bool = False) -> None:
+        self._pool.shutdown(wait=not cancel, cancel_futures=cancel)
+
+
+def _warm_up() -> None:
+    import ehb_hil.bag.figures  # noqa: F401 - imports matplotlib
+    import matplotlib.figure  # noqa: F401
+
+
+def run_test(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], test_dir: Path, *, mode: str,
+             options: CampaignOptions, progress: Progress, abort: threading.Event | None = None,
+             settling_bands: Sequence[float] = ()) -> dict[str, Any]:
+    """Run one test on the rig and score it; the summary entry of the test.
+
+    Returns
+    -------
+    dict
+        ``name``, ``title``, ``status`` (``passed``, ``failed``), ``reason`` (why it failed, naming
+        the node), ``log_tail`` (the failing node's last lines), ``bag``, ``report``, ``score``,
+        ``figures`` (extra figures, e.g. settling times), ``timing`` (wall, start-up, run time,
+        real-time factor, plant steps per wall second, CPU per node, stop times), ``domain_id``.
+    """
+    abort = abort or threading.Event()
+    test_dir.mkdir(parents=True, exist_ok=True)
+    bag = test_dir / "bag"
+    params = write_params_file(config, test_dir / "params.yaml")
+    simulated = run_duration(config)
+    entry: dict[str, Any] = {"name": test.name, "title": test.title, "status": "failed", "reason": None,
+                             "log_tail": None, "bag": str(bag), "params": str(params), "report": None,
+                             "score": None, "figures": {}, "mode": mode}
+    watch = _Watch()
+    wall0 = time.monotonic()
+    timing: dict[str, Any] = {"simulated_s": simulated}
+    failure: tuple[str, str] | None = None  # (reason, node whose log tail goes with it)
+    pending_faults = sorted(test.faults, key=lambda f: f.at)
+    fired: list[dict[str, Any]] = []
+    specs = _node_specs(test, config, params, bag, mode)
+    from rclpy.task import Future  # noqa: F811 - here, not at import: planning a campaign needs no rclpy
+
+    with contextlib.ExitStack() as stack:
+        domain = stack.enter_context(reserve_domain_id(timeout=60.0))
+        entry["domain_id"] = domain
+        context = stack.enter_context(probe_context(domain))
+        probe, executor = _diagnostics_probe(context, test.name, watch, clock=bool(test.faults))
+        stack.callback(probe.destroy_node)
+        stack.callback(executor.shutdown)
+        rig = Rig([], run_dir=test_dir / "logs", domain_id=domain, stop_timeout=options.stop_timeout,
+                  raise_on_hang=False)
+        rig.start()
+        try:
+            if mode == "lockstep":
+                for spec in specs:
+                    rig.start_node(spec)
+            else:
+                failure = _start_realtime(rig, specs, executor, watch, options, abort)
+            started_at = time.monotonic()
+            run_start: float | None = None
+            last_progress = (time.monotonic(), -1.0)
+            while failure is None:
+                # Every callback that is ready, for up to 0.1 s (spin_once would take one per loop:
+                # /clock comes at the lockstep rate when faults are timed).
+                executor.spin_until_future_complete(Future(), timeout_sec=0.1)
+                now = time.monotonic()
+                if abort.is_set():
+                    failure = ("interrupted", "")
+                    break
+                dead = [name for name in STOP_ORDER if name in rig.processes and not rig[name].alive]
+                if dead:
+                    name = dead[0]
+                    fault = next((f for f in fired if f["node"] == name), None)
+                    cause = f" (the scenario's fault: {fault['signal']} at t = {fault['at_sim_time']:.3f} s)" \
+                        if fault else ""
+                    failure = (f"{name} {_signal_name(rig[name].returncode)} during the test at "
+                               f"t = {watch.sim_time:.3f} s{cause}", name)
+                    break
+                if watch.state in ("complete", "diverged"):
+                    break
+                if run_start is None and (watch.state == "running" or watch.sim_time > 0.0):
+                    run_start = now
+                    timing["startup_s"] = now - wall0
+                if run_start is None:
+                    if now - started_at > options.startup_timeout:
+                        silent = [n for n in _RIG_NODES if n not in watch.last_seen]
+                        failure = (f"the rig did not start within {options.startup_timeout:g} s (plant state "
+                                   f"{watch.state or 'unknown'}; no diagnostics from "
+                                   f"{', '.join(silent) or 'none missing'})", silent[0] if silent else "plant")
+                        break
+                    progress.update(test.name, "starting")
+                    continue
+                if watch.sim_time > last_progress[1]:
+                    last_progress = (now, watch.sim_time)
+                elif now - last_progress[0] > options.stall_timeout:
+                    stale = sorted((n for n in _RIG_NODES), key=lambda n: watch.last_seen.get(n, 0.0))
+                    culprit = stale[0] if now - watch.last_seen.get(stale[0], 0.0) > 3.0 else "plant"
+                    failure = (f"no progress for {options.stall_timeout:g} s at t = {watch.sim_time:.3f} s: "
+                               f"{culprit} hung (last diagnostics {now - watch.last_seen.get(culprit, now):.1f} s "
+                               "ago)", culprit)
+                    break
+                while pending_faults and watch.sim_time >= pending_faults[0].at:
+                    fault = pending_faults.pop(0)
+                    if fault.node in rig.processes and rig[fault.node].alive:
+                        rig[fault.node].send_signal(getattr(signal_module, fault.signal))
+                        fired.append({"node": fault.node, "signal": fault.signal, "at": fault.at,
+                                      "at_sim_time": watch.sim_time})
+                rtf = watch.sim_time / (now - run_start) if now > run_start else 0.0
+                progress.update(test.name, f"t = {watch.sim_time:5.2f} / {simulated:.2f} s  ×{rtf:.2f}")
+            end = time.monotonic()
+            if failure is None:
+                # The last samples may still be in flight (async writers, a recorder behind on a loaded
+                # machine): stopping a writer now would lose them, so wait until every process is idle.
+                timing["drain_s"] = _wait_until_idle(rig, timeout=options.stop_timeout * 2)
+            plant_wall = _float_value(watch.last_values.get("plant", {}), "wall_time")
+            if watch.state in ("complete", "diverged") and plant_wall:
+                # The plant's own wall time from its first sample: the diagnostics arrive up to a
+                # period late, so the probe's receive times would misplace the start.
+                timing["run_wall_s"] = plant_wall
+                timing["startup_s"] = max(0.0, end - wall0 - plant_wall)
+            elif run_start is not None:
+                timing["run_wall_s"] = end - run_start
+            timing["cpu_s"] = {name: p.cpu_seconds() for name, p in rig.processes.items()}
+        finally:
+            progress.update(test.name, None)
+            stop_start = time.monotonic()
+            codes = {}
+            for name in STOP_ORDER:
+                if name in rig.processes:
+                    timeout = options.stop_timeout * (2 if name == "recorder" else 1)
+                    codes[name] = rig[name].stop(signal_module.SIGINT, timeout)
+            rig.stop()
+            timing["stop_s"] = time.monotonic() - stop_start
+    entry["exit_codes"] = codes
+    entry["hung"] = [n for n in STOP_ORDER if n in rig.processes and rig[n].hung]
+    entry["faults_fired"] = fired
+    if failure is None and watch.state == "diverged":
+        failure = ("the plant diverged (state not finite): stepping stopped", "plant")
+    if failure is None and entry["hung"]:
+        failure = (f"{entry['hung'][0]} did not exit within its stop timeout and was killed", entry["hung"][0])
+    if failure is None and any(code not in (0, None) for code in codes.values()):
+        name = next(n for n, c in codes.items() if c not in (0, None))
+        failure = (f"{name} ended with {_signal_name(codes[name])}", name)
+    # A bag left without its metadata (recorder killed): repair it so that what was recorded is kept.
+    if bag.is_dir() and not (bag / "metadata.yaml").is_file():
+        from ehb_hil.bag import BagError
+        from ehb_hil.bag.repair import repair
+
+        try:
+            entry["repaired"] = repair(bag).summary()
+        except BagError as exc:
+            entry["repaired"] = f"repair failed: {exc}"
+    score_start = time.monotonic()
+    if bag.is_dir():
+        entry.update(_score_test(test, bag, settling_bands))
+    else:
+        entry["score_error"] = "no bag was written"
+    timing["score_s"] = time.monotonic() - score_start
+    timing["wall_s"] = time.monotonic() - wall0
+    if timing.get("run_wall_s"):
+        timing["real_time_factor"] = simulated / timing["run_wall_s"] if failure is None else None
+    if watch.steps_per_s:
+        rates = sorted(watch.steps_per_s)
+        timing["plant_steps_per_s"] = {"min": rates[0], "median": rates[len(rates) // 2], "max": rates[-1],
+                                       "mean": watch.mean_steps_per_s}
+    entry["timing"] = timing
+    score = entry.get("score")
+    if failure is not None:
+        entry["reason"] = failure[0]
+        if failure[1] in rig.processes:
+            entry["log_tail"] = rig[failure[1]].tail(_LOG_TAIL)
+    elif score is None:
+        entry["reason"] = f"the bag cannot be scored: {entry.get('score_error')}"
+    elif score["timing"]["samples"] < round(simulated * float(config["plant"]["sample_rate"])) - 1:
+        entry["reason"] = (f"the bag holds {score['timing']['samples']} truth samples, fewer than the "
+                           f"{simulated:g} s run's")
+    elif mode == "lockstep" and any(score["timing"]["missing_by_topic"].values()):
+        missing = {t: n for t, n in score["timing"]["missing_by_topic"].items() if n}
+        entry["reason"] = ("the bag misses samples of " + ", ".join(f"{t} ({n})" for t, n in missing.items())
+                           + ": lockstep must record every sample")
+    elif not score["passed"]:
+        failed = [c for c in score["checks"] if not c["passed"]]
+        entry["reason"] = "; ".join(f"{c['name']} = {c['value']} > {c['limit']}" if c["name"] != "diverged"
+                                    else "diverged" for c in failed)
+    else:
+        entry["status"] = "passed"
+    return entry
+
+
+def _wait_until_idle(rig: Rig, *, timeout: float, window: float = 0.25) -> float:
+    """Wait until no node process uses more than one clock tick of CPU in ``window`` s; the wait (s).
+
+    After the plant's last sample the rig has nothing left to do but deliver and record what is in
+    flight; a flat CPU time of every process says that is done (no fixed sleep, no node cooperation).
+    """
+    from ehb_hil.rig_processes import process_cpu_seconds
+
+    tick = 1.0 / os.sysconf("SC_CLK_TCK")
+    start = time.monotonic()
+    before = {name: process_cpu_seconds(p.pid) for name, p in rig.processes.items() if p.alive}
+    while time.monotonic() - start < timeout:
+        time.sleep(window)
+        after = {name: process_cpu_seconds(rig[name].pid) for name in before}
+        busy = [n for n in before if after[n] is not None and before[n] is not None
+                and after[n] - before[n] > tick * 1.5]
+        if not busy:
+            break
+        before = after
+    return time.monotonic() - start
+
+
+def _start_realtime(rig: Rig, specs: Sequence[NodeSpec], executor: Any, watch: _Watch,
+                    options: CampaignOptions, abort: threading.Event) -> tuple[str, str] | None:
+    """Realtime: the recorder, then reference and controller, and the plant (its clock) only once they are up."""
+    by_name = {spec.name: spec for spec in specs}
+    deadline = time.monotonic() + options.startup_timeout
+    rig.start_node(by_name["recorder"])
+    while "recording" not in rig["recorder"].tail(40):
+        if not rig["recorder"].alive:
+            return (f"recorder {_signal_name(rig['recorder'].returncode)} at start-up", "recorder")
+        if time.monotonic() > deadline or abort.is_set():
+            return ("the recorder did not start", "recorder")
+        time.sleep(0.05)
+    for name in ("reference", "controller"):
+        rig.start_node(by_name[name])
+    while not {"reference", "controller"} <= set(watch.last_seen):
+        executor.spin_once(timeout_sec=0.1)
+        for name in ("reference", "controller"):
+            if not rig[name].alive:
+                return (f"{name} {_signal_name(rig[name].returncode)} at start-up", name)
+        if time.monotonic() > deadline or abort.is_set():
+            missing = sorted({"reference", "controller"} - set(watch.last_seen))
+            return (f"{', '.join(missing)} did not start within {options.startup_timeout:g} s", missing[0])
+    rig.start_node(by_name["plant"])
+    return None
+
+
+# ------------------------------------------------------------------------------------------ campaign
+def run_campaign(scenario: Scenario, tests: Sequence[ScenarioTest], configs: Mapping[str, Mapping[str, Any]],
+                 out: Path, *, mode: str, options: CampaignOptions | None = None,
+                 progress: Progress | None = None, config_files: Sequence[str] = ()) -> dict[str, Any]:
+    """Run the tests (validated beforehand), write ``summary.json`` and ``report.md`` into ``out``.
+
+    Returns
+    -------
+    dict
+        The summary (what ``summary.json`` holds).
+    """
+    from ehb_hil.campaign.summary import write_report, write_summary
+
+    options = options or CampaignOptions()
+    progress = progress or Progress(live=options.live)
+    bands = sorted({c.band for c in scenario.claims if c.metric == SETTLING_TIME and c.band is not None})
+    jobs = 1 if mode == "realtime" else max(1, min(options.jobs, len(tests)))
+    abort = threading.Event()
+    results: dict[str, dict[str, Any]] = {}
+    lock = threading.Lock()
+    wall0 = time.monotonic()
+    started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    summary: dict[str, Any] = {}
+    figures: dict[str, Any] = {}  # test name -> future of its figures
+    worker = FigureWorker()
+
+    def snapshot(status: str) -> dict[str, Any]:
+        ordered = [results[t.name] for t in tests if t.name in results]
+        summary.clear()
+        summary.update({
+            "scenario": scenario.name, "description": scenario.description, "scenario_file": str(scenario.path),
+            "mode": mode, "jobs": jobs, "config_files": list(config_files), "status": status,
+            "started": started, "wall_s": time.monotonic() - wall0,
+            "simulated_s": sum(r["timing"]["simulated_s"] for r in ordered),
+            "tests_selected": [t.name for t in tests],
+            "passed": bool(ordered) and len(ordered) == len(tests) and all(r["status"] == "passed" for r in ordered),
+            "tests": ordered,
+            "claims": evaluate_claims([c for c in scenario.claims], results),
+        })
+        summary["real_time_factor"] = summary["simulated_s"] / summary["wall_s"] if summary["wall_s"] > 0 else None
+        write_summary(_clean(summary), out / "summary.json")
+        return summary
+
+    def one(index: int, test: ScenarioTest) -> None:
+        progress.line(f"[{index}/{len(tests)}] {test.name}: start — {test.title}")
+        entry = run_test(test, configs[test.name], out / test.name, mode=mode, options=options,
+                         progress=progress, abort=abort, settling_bands=bands)
+        with lock:
+            results[test.name] = entry
+            if entry.get("score") is not None:
+                figures[test.name] = worker.submit(draw_test_figures, entry["bag"], str(out / test.name),
+                                                   test.thresholds)
+            snapshot("running")
+        progress.line(_end_line(index, len(tests), entry))
+        if entry["status"] != "passed" and entry.get("log_tail"):
+            progress.line("\n".join("      | " + line for line in entry["log_tail"].splitlines()))
+
+    try:
+        if jobs == 1:
+            for index, test in enumerate(tests, start=1):
+                one(index, test)
+        else:
+            with ThreadPoolExecutor(max_workers=jobs) as pool:
+                futures = [pool.submit(one, index, test) for index, test in enumerate(tests, start=1)]
+                try:
+                    for future in futures:
+                        while not future.done():
+                            time.sleep(0.1)  # interruptible: a Ctrl-C reaches this thread
+                        future.result()
+                except BaseException:
+                    abort.set()
+                    raise
+    except KeyboardInterrupt:
+        abort.set()
+        worker.close(cancel=True)
+        snapshot("interrupted")
+        raise
+    comparisons = []
+    for comparison in scenario.comparisons:
+        members = [results.get(name) for name in comparison.tests]
+        if any(m is None or m.get("score") is None for m in members):
+            continue  # not run, or not scored
+        comparisons.append((comparison, worker.submit(
+            draw_comparison, [m["bag"] for m in members], str(out / "comparisons" / comparison.name))))
+    for name, future in figures.items():
+        try:
+            results[name]["plots"] = future.result()
+            results[name]["report"] = str(out / name / "report.md")
+        except Exception as exc:  # a figure that cannot be drawn must not lose the campaign's results
+            results[name]["plots"] = {}
+            results[name]["figure_error"] = f"{type(exc).__name__}: {exc}"
+    drawn = []
+    for comparison, future in comparisons:
+        item = {"name": comparison.name, "title": comparison.title, "tests": list(comparison.tests)}
+        try:
+            item["files"] = future.result()
+        except Exception as exc:
+            item["error"] = f"{type(exc).__name__}: {exc}"
+        drawn.append(item)
+    worker.close()
+    snapshot("complete")
+    summary["comparisons"] = drawn
+    write_summary(_clean(summary), out / "summary.json")
+    write_report(_clean(summary), out / "report.md")
+    return summary
+
+
+def _end_line(index: int, total: int, entry: Mapping[str, Any]) -> str:
+    timing = entry.get("timing", {})
+    score = entry.get("score")
+    parts = [f"[{index}/{total}] {entry['name']}: {entry['status'].upper()}"]
+    if score is not None:
+        true, measured = score["metrics"]["true"], score["metrics"]["measured"]
+        parts.append(f"max|x1−r| {_num(true['max_abs_e_ideal'])} rad, max|z1| measured "
+                     f"{_num(measured['max_abs_z1'])} rad, peak u {_num(true['peak_abs_u'], 0)} N·m")
+    rtf = timing.get("real_time_factor")
+    parts.append(f"{timing.get('wall_s', 0):.1f} s wall" + (f", ×{rtf:.2f} real time" if rtf else ""))
+    line = ", ".join(parts)
+    if entry.get("reason"):
+        line += f"\n      reason: {entry['reason']}"
+    return line
+
+
+def _num(value: Any, digits: int = 3) -> str:
+    return "n/a" if value is None else f"{value:.{digits}f}"
+
+
+# ------------------------------------------------------------------------------------------ command line
+def _parser(prog: str) -> argparse.ArgumentParser:
+    from ehb_hil.bag.score import OneLineParser
+
+    p = OneLineParser(prog=prog, description="Run a scenario's tests on the emulated rig (plant, controller, "
+                      "reference, recorder as separate ROS 2 processes), score the bags and write summary.json "
+                      "and report.md. Exit status 0 when every test passes, 1 when one fails, 2 for bad input.")
+    p.add_argument("scenario", nargs="?", default="hil", help="scenario name (hil, paper_sim, beta_sweep) or a "
+                   "scenario .yaml file (default: hil)")
+    p.add_argument("--config", action="append", default=[], metavar="FILE",
+                   help="ROS 2 params file applied to every test under the scenario's parameters (repeatable)")
+    p.add_argument("--out", metavar="DIR", help="output directory (default: bags/<scenario>-<UTC time>)")
+    p.add_argument("--tests", action="append", metavar="NAMES", help="run only these tests (comma-separated, "
+                   "repeatable)")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), help="clock mode (default: the scenario's)")
+    p.add_argument("--jobs", type=int, default=1, metavar="N",
+                   help="lockstep tests run at once, each on its own ROS domain (default 1)")
+    p.add_argument("--force", action="store_true", help="replace a non-empty --out directory")
+    p.add_argument("--startup-timeout", type=float, default=CampaignOptions.startup_timeout, metavar="S",
+                   help="wall time allowed for the rig to come up (s, default %(default)g)")
+    p.add_argument("--stall-timeout", type=float, default=CampaignOptions.stall_timeout, metavar="S",
+                   help="wall time without progress after which a test fails as hung (s, default %(default)g)")
+    p.add_argument("--list", action="store_true", help="list the scenario's tests and exit")
+    p.add_argument("--quiet", action="store_true", help="no live progress line")
+    return p
+
+
+def main(argv: Sequence[str] | None = None, *, prog: str = "ehb-hil campaign") -> int:
+    """``ehb-hil campaign [SCENARIO] [--config FILE] [--out DIR] [--tests NAMES] [--mode MODE]``."""
+    from ehb_hil.bag.score import parse_or_exit
+
+    args = parse_or_exit(_parser(prog), argv)
+    if isinstance(args, int):
+        return args
+    try:
+        for name in ("startup_timeout", "stall_timeout"):
+            value = getattr(args, name)
+            if not (math.isfinite(value) and value > 0):
+                raise CampaignError(f"--{name.replace('_', '-')}: expected a number of seconds > 0, got {value:g}")
+        if args.jobs < 1:
+            raise CampaignError(f"--jobs: expected an integer >= 1, got {args.jobs}")
+        scenario = load_scenario(args.scenario)
+        tests = resolve_tests(scenario, args.tests)
+        if args.list:
+            for test in tests:
+                print(f"{test.name:<24}{test.title}")
+            return EXIT_OK
+        mode = args.mode or scenario.mode
+        configs = configure_tests(scenario, tests, args.config, mode)
+        out = prepare_out_dir(Path(args.out) if args.out else _default_out(scenario.name), force=args.force)
+    except CampaignError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    options = CampaignOptions(startup_timeout=args.startup_timeout, stall_timeout=args.stall_timeout,
+                              jobs=args.jobs, live=False if args.quiet else None)
+    progress = Progress(live=options.live)
+    progress.line(f"campaign {scenario.name}: {len(tests)} test(s), {mode}, output {out}")
+    try:
+        summary = run_campaign(scenario, tests, configs, out, mode=mode, options=options, progress=progress,
+                               config_files=args.config)
+    except KeyboardInterrupt:
+        progress.line(f"campaign {scenario.name}: interrupted; what finished is in {out / 'summary.json'}")
+        return EXIT_INTERRUPTED
+    passed = sum(1 for t in summary["tests"] if t["status"] == "passed")
+    rtf = summary.get("real_time_factor")
+    progress.line(f"campaign {scenario.name}: {passed}/{len(tests)} passed in {summary['wall_s']:.1f} s wall "
+                  f"({summary['simulated_s']:.1f} s simulated, ×{rtf:.2f} real time incl. start-up); "
+                  f"{out / 'report.md'}")
+    for claim in summary["claims"]:
+        verdict = {True: "holds", False: "does NOT hold", None: "not checked"}[claim["holds"]]
+        progress.line(f"  claim: {claim['text']}: {verdict} ({claim['measured_text']})")
+    return EXIT_OK if summary["passed"] else EXIT_FAILED
+
+
+def campaign_main() -> int:
+    """``ros2 run ehb_hil campaign``."""
+    return main(prog="campaign")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
