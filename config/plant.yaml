@@ -75,8 +75,60 @@ plant:
     lockstep_resend_period: 0.05
     # Lockstep: start only once a recorder also subscribes to every sample topic the plant publishes; bool
     wait_for_recorder: false
+    # Lockstep: further /clock subscribers (e.g. a campaign's probe timing faults) to wait for; int in [0, 100]
+    clock_observers: 0
     fault:
       # Run time from which no push-rod message is published, < 0 = never (s); float
       push_rod_dropout_start: -1.0
       # Run time at which push-rod messages resume, < 0 = never (s); float
       push_rod_dropout_end: -1.0
+      # Run time from which the Hall sensor holds its last value, < 0 = never (s); float
+      hall_freeze_start: -1.0
+      # Run time at which the hall_freeze fault ends, < 0 = never (s); float
+      hall_freeze_end: -1.0
+      # Run time from which the push rod holds its last value, < 0 = never (s); float
+      push_rod_freeze_start: -1.0
+      # Run time at which the push_rod_freeze fault ends, < 0 = never (s); float
+      push_rod_freeze_end: -1.0
+      # Run time from which no Hall message is published, < 0 = never (s); float
+      hall_dropout_start: -1.0
+      # Run time at which the hall_dropout fault ends, < 0 = never (s); float
+      hall_dropout_end: -1.0
+      # Run time from which extra noise is added to the push rod, < 0 = never (s); float
+      noise_burst_start: -1.0
+      # Run time at which the noise_burst fault ends, < 0 = never (s); float
+      noise_burst_end: -1.0
+      # Run time from which the push rod lags by fault.push_rod_delay_samples more, < 0 = never (s); float
+      push_rod_delay_start: -1.0
+      # Run time at which the push_rod_delay fault ends, < 0 = never (s); float
+      push_rod_delay_end: -1.0
+      # Run time from which the push rod reads fault.pwm_stuck_duty, < 0 = never (s); float
+      pwm_stuck_start: -1.0
+      # Run time at which the pwm_stuck fault ends, < 0 = never (s); float
+      pwm_stuck_end: -1.0
+      # Run time from which k_d drifts at fault.kd_drift_rate, < 0 = never (s); float
+      kd_drift_start: -1.0
+      # Run time at which the kd_drift fault ends, < 0 = never (s); float
+      kd_drift_end: -1.0
+      # Run time from which the dead-zone width drifts at fault.deadzone_drift_rate, < 0 = never (s); float
+      deadzone_drift_start: -1.0
+      # Run time at which the deadzone_drift fault ends, < 0 = never (s); float
+      deadzone_drift_end: -1.0
+      # Run time from which received commands are dropped, < 0 = never (s); float
+      command_loss_start: -1.0
+      # Run time at which the command_loss fault ends, < 0 = never (s); float
+      command_loss_end: -1.0
+      # Run time from which plant.torque_limit > 0 applies, < 0 = never (s); float
+      torque_limit_start: 0.0
+      # Run time at which plant.torque_limit stops applying, < 0 = never (s); float
+      torque_limit_end: -1.0
+      # Std of the extra push-rod displacement noise during the noise burst (m); float >= 0
+      noise_burst_sigma: 5.0e-05
+      # Extra push-rod delay during the added-delay fault, in samples; int in [0, 1000]
+      push_rod_delay_samples: 5
+      # PWM duty the push rod reads while stuck, 0..1; float in [0, 1]
+      pwm_stuck_duty: 0.5
+      # Relative rate of change of k_d during its drift (1/s); float in [-10, 10]
+      kd_drift_rate: -0.02
+      # Relative rate of change of the dead-zone width (β_l and β_r) during its drift (1/s); float in [-10, 10]
+      deadzone_drift_rate: 0.05

@@ -53,7 +53,8 @@ def load_rig_config(config_files: Sequence[str] = (), overrides: Sequence[str] =
             raise UserError(f"--set {item!r}: unknown node {node!r}; valid: {', '.join(SCHEMA)}")
         try:
             value = yaml.safe_load(text) if text.strip() else text
-        except yaml.YAMLError:
+        except (yaml.YAMLError, ValueError, OverflowError, RecursionError, AttributeError, IndexError, KeyError,
+                TypeError):  # PyYAML's constructors raise these too (e.g. the date 2001-02-30)
             value = text
         layer.setdefault(node, {})[name] = validate(node, name, value)
     layers.append(layer)
@@ -159,6 +160,9 @@ def _bench_parser(prog: str = "ehb-hil bench") -> argparse.ArgumentParser:
                    "offline run into a temporary directory): messages/s against rosbags' raw iteration")
     p.add_argument("--recorder", action="store_true", help="CPU of the recorder while it records one whole "
                    "lockstep test (plant, controller, reference at full speed)")
+    p.add_argument("--faults", nargs="*", metavar="KIND", default=None,
+                   help="fault response on the lockstep rig: one campaign test per plant fault kind (default: every "
+                   "kind of the schema): time to safe torque, recovery to |x1 − x_d| ≤ 0.1 rad, peak |z1|")
     p.add_argument("--seconds", type=float, default=None,
                    help="length of the lockstep (default 2 s) and realtime (default 5 s) runs")
     p.add_argument("--repeat", type=int, default=3, help="offline: runs per figure; the best is reported (default 3)")
@@ -172,7 +176,8 @@ def bench(args: argparse.Namespace) -> int:
         raise UserError(f"--repeat must be ≥ 1, got {args.repeat}")
     if args.seconds is not None and not args.seconds > 0:
         raise UserError(f"--seconds must be > 0, got {args.seconds}")
-    if args.offline or not (args.lockstep or args.realtime or args.bags or args.recorder):
+    if args.offline or not (args.lockstep or args.realtime or args.bags or args.recorder
+                            or args.faults is not None):
         offline_benchmark(repeat=args.repeat)
     if args.bags:
         _bag_benchmark(args.repeat)
@@ -187,6 +192,13 @@ def bench(args: argparse.Namespace) -> int:
             lockstep_benchmark(**({} if args.seconds is None else {"seconds": args.seconds}))
         if args.realtime:
             realtime_benchmark(**({} if args.seconds is None else {"seconds": args.seconds}))
+    if args.faults is not None:
+        from ehb_hil.bench_faults import fault_benchmark
+
+        try:
+            fault_benchmark(args.faults or None)
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
     return 0
 
 

@@ -11,6 +11,9 @@ TOPIC_TRUTH = "/ehb/truth"
 TOPIC_CONTROLLER_STATE = "/ehb/controller/state"
 TOPIC_DIAGNOSTICS = "/diagnostics"
 TOPIC_CLOCK = "/clock"
+#: The plant's fault states (diagnostic_msgs/DiagnosticArray, one status ``ehb_hil/fault/<kind>`` per
+#: configured fault). Not in RIG_TOPICS: the recorder records every ``/ehb/**`` topic it discovers.
+TOPIC_FAULTS = "/ehb/faults"
 
 #: Every topic of the rig, in the order of the README's table.
 RIG_TOPICS: tuple[str, ...] = (TOPIC_REFERENCE, TOPIC_HALL, TOPIC_PUSH_ROD, TOPIC_COMMAND, TOPIC_TRUTH,

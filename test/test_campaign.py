@@ -261,10 +261,10 @@ def test_hil_campaign_writes_bags_figures_and_reports(hil_campaign) -> None:
     assert result.stdout.count(": start") == 3
 
 
-def test_two_campaigns_at_once_both_pass_and_record_only_their_own_run(tmp_path: Path) -> None:
+def test_three_campaigns_at_once_all_pass_and_record_only_their_own_run(tmp_path: Path) -> None:
     from ehb_hil.bag.reader import read_run
 
-    outs = [tmp_path / "a", tmp_path / "b"]
+    outs = [tmp_path / "a", tmp_path / "b", tmp_path / "c"]
     procs = [subprocess.Popen([sys.executable, "-m", "ehb_hil.cli", "campaign", "hil", "--tests", "hil_2rad",
                                "--out", str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True) for out in outs]
@@ -288,7 +288,7 @@ def test_two_campaigns_at_once_both_pass_and_record_only_their_own_run(tmp_path:
             assert np.array_equal(np.unique(stamps), run.stamp_ns), topic  # every instant, nothing else
         assert run.meta["parameters"]["plant"]["run_duration"] == pytest.approx(run_duration(
             configure_tests(load_scenario("hil"), load_scenario("hil").tests)["hil_2rad"]))
-    assert domains[0] != domains[1]
+    assert len(set(domains)) == 3
 
 
 def test_killed_controller_fails_its_test_and_the_next_test_passes(tmp_path: Path) -> None:

@@ -68,8 +68,13 @@ def test_schema_holds_exactly_the_rig_parameters():
              "disturbance.motor_velocity_gain", "hall.pole_pairs", "hall.offset",
              "push_rod.lead", "push_rod.span", "push_rod.range_min", "push_rod.bits", "push_rod.noise_std",
              "push_rod.delay_periods", "push_rod.pwm_frequency", "push_rod.seed",
-             "clock_mode", "run_duration", "command_timeout", "lockstep_resend_period", "wait_for_recorder",
-             "fault.push_rod_dropout_start", "fault.push_rod_dropout_end"}
+             "clock_mode", "run_duration", "command_timeout", "lockstep_resend_period", "wait_for_recorder", "clock_observers",
+             *(f"fault.{kind}_{edge}" for kind in ("hall_freeze", "push_rod_freeze", "hall_dropout",
+                                                    "push_rod_dropout", "noise_burst", "push_rod_delay",
+                                                    "pwm_stuck", "kd_drift", "deadzone_drift", "command_loss",
+                                                    "torque_limit") for edge in ("start", "end")),
+             "fault.noise_burst_sigma", "fault.push_rod_delay_samples", "fault.pwm_stuck_duty",
+             "fault.kd_drift_rate", "fault.deadzone_drift_rate"}
     controller = {"controller_type", "control_rate", "beta",
                   *(f"ftac.{g}" for g in ("s1", "s2", "s7", "s12", "lambda1", "lambda2", "lambda7", "lambda12",
                                           "phi", "eps1", "eps2", "eps3", "eps4", "leakage_sigma",

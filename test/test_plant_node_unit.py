@@ -28,7 +28,9 @@ from ehb_hil.core.params import defaults, merge  # noqa: E402
 from ehb_hil.core.sensors import push_rod_to_angle  # noqa: E402
 from ehb_hil.nodes.common import RIG_QOS, RawPublisher, StartupError, joint_state, stamp_from_ns  # noqa: E402
 from ehb_hil.nodes.controller_node import ControllerNode  # noqa: E402
-from ehb_hil.nodes.plant_node import CdrTemplate, PlantNode, command_from_cdr  # noqa: E402
+from ehb_hil.nodes.plant_node import (  # noqa: E402
+    CdrTemplate, CommandRejected, PlantNode, command_from_cdr, parse_command,
+)
 from ehb_hil.nodes.reference_node import ReferenceNode, clock_from_cdr, taylor_sample  # noqa: E402
 
 
@@ -58,7 +60,7 @@ def _overrides(**values) -> list[Parameter]:
 
 def _plant(context, **values) -> PlantNode:
     node = PlantNode(context=context, parameter_overrides=_overrides(**values))
-    for name in ("_hall_pub", "_push_rod_pub", "_truth_pub", "_diag_pub"):
+    for name in ("_hall_pub", "_push_rod_pub", "_truth_pub", "_diag_pub", "_faults_pub"):
         setattr(node, name, Recorder())
     if hasattr(node, "_clock_pub"):
         node._clock_pub = Recorder()
@@ -305,6 +307,120 @@ def test_push_rod_dropout_skips_messages_but_keeps_the_noise_sequence(context):
     finally:
         plain.destroy_node()
         faulty.destroy_node()
+
+
+def malformed_commands(ns: int) -> dict[str, tuple[bytes, str]]:
+    """name -> (wire bytes, the reason the plant must give) of commands a broken publisher could send."""
+    good = _command(ns, 1.0)
+    def state(**fields) -> bytes:
+        msg = joint_state(stamp_from_ns(ns), ["motor"], [math.nan], effort=[1.0])
+        for key, value in fields.items():
+            setattr(msg, key, value)
+        return serialize_message(msg)
+    return {
+        "empty": (b"", "decode"),
+        "header only": (good[:4], "decode"),
+        "truncated": (good[: len(good) - 5], "decode"),
+        "garbage": (bytes(random.Random(7).randrange(256) for _ in range(64)), "decode"),
+        "not classic CDR": (b"\x00\x07" + good[2:], "decode"),
+        "garbage after a CDR header": (good[:4] + bytes(random.Random(8).randrange(256) for _ in range(64)), "decode"),
+        "huge length": (good[:12] + b"\xff\xff\xff\x7f" + good[16:], "decode"),
+        "no effort": (state(effort=[]), "length"),
+        "two efforts": (state(effort=[1.0, 2.0]), "length"),
+        "three positions": (state(position=[0.0, 0.0, 0.0]), "length"),
+        "wrong joint": (state(name=["drive_gear"]), "joint_name"),
+        "two joints": (state(name=["motor", "motor"], effort=[1.0, 1.0]), "joint_name"),
+        "no joint": (state(name=[]), "joint_name"),
+        "huge": (_command(ns, 2e6), "huge"),
+    }
+
+
+def test_parse_command_rejects_malformed_commands_by_reason():
+    assert parse_command(_command(5, -3.0)) == (0, 5, -3.0)
+    assert math.isnan(parse_command(_command(5, math.nan))[2])  # non-finite: the caller's 0 N·m
+    for name, (data, reason) in malformed_commands(1_000_000).items():
+        with pytest.raises(CommandRejected) as info:
+            parse_command(data)
+        assert info.value.reason == reason, name
+    rng = random.Random(3)
+    good = _command(1_000_000, 1.0)
+    for _ in range(2000):  # random corruption of a good command: rejected or parsed, never another error
+        data = bytearray(good)
+        for _ in range(rng.randrange(1, 4)):
+            data[rng.randrange(len(data))] = rng.randrange(256)
+        try:
+            parse_command(bytes(data[: rng.randrange(len(data) + 1)]))
+        except CommandRejected:
+            pass
+
+
+def test_malformed_commands_are_counted_and_never_applied(context):
+    node = _plant(context)
+    try:
+        node._start_lockstep()
+        for name, (data, reason) in malformed_commands(0).items():
+            before = node._rejected_by[reason]
+            node._on_command_lockstep(data)
+            assert node._rejected_by[reason] == before + 1, name
+        # The huge one answered sample 0 with 0 N·m; the rest answered nothing.
+        assert node._k == 1 and deserialize_message(node._truth_pub.sent[-1], JointState).effort[1] == 0.0
+        node._on_command_lockstep(_command(0, 1.0))            # sample 0 again: backwards
+        node._on_command_lockstep(_command(5_000_000, 1.0))    # a future sample
+        assert node._rejected_by["stamp_old"] == 1 and node._rejected_by["stamp_mismatch"] == 1
+        node._on_command_lockstep(_command(1_000_000, 1.0))
+        assert node._k == 2 and node._rejected == len(malformed_commands(0)) + 2
+        node._publish_diagnostics()
+        values = {kv.key: kv.value for kv in node._diag_pub.sent[-1].status[0].values}
+        assert values["commands_rejected_decode"] == "7" and values["commands_rejected_huge"] == "1"
+        assert values["commands_rejected_joint_name"] == "3" and values["commands_rejected_length"] == "3"
+    finally:
+        node.destroy_node()
+
+
+def fault_messages(node) -> list[tuple[int, dict[str, tuple[int, str, dict[str, str]]]]]:
+    """(stamp ns, kind -> (level, message, values)) of each /ehb/faults message."""
+    out = []
+    for array in node._faults_pub.sent:
+        out.append((array.header.stamp.sec * 10**9 + array.header.stamp.nanosec,
+                    {s.name.removeprefix("ehb_hil/fault/"): (s.level[0], s.message, {kv.key: kv.value for kv in s.values})
+                     for s in array.status}))
+    return out
+
+
+def test_lockstep_faults_are_published_at_their_edges_and_applied(context):
+    node = _plant(context, fault__hall_dropout_start=0.003, fault__hall_dropout_end=0.005,
+                  fault__command_loss_start=0.006, fault__command_loss_end=0.007,
+                  fault__hall_freeze_start=0.008)
+    try:
+        node._start_lockstep()
+        for k in range(10):
+            node._on_command_lockstep(_command(k * 1_000_000, 1.0))
+        messages = fault_messages(node)
+        assert [stamp // 1_000_000 for stamp, _ in messages] == [0, 3, 5, 6, 7, 8]
+        assert all(set(kinds) == {"hall_dropout", "command_loss", "hall_freeze"} for _, kinds in messages)
+        level, text, values = messages[1][1]["hall_dropout"]
+        assert (level, text, values["active"], values["start"], values["end"]) == (1, "active", "true", "0.003", "0.005")
+        assert messages[2][1]["hall_dropout"][:2] == (0, "inactive") and messages[0][1]["hall_freeze"][0] == 0
+        hall_stamps = [deserialize_message(b, JointState).header.stamp.nanosec // 1_000_000
+                       for b in node._hall_pub.sent]
+        assert hall_stamps == [0, 1, 2, 5, 6, 7, 8, 9, 10]
+        truths = [deserialize_message(b, JointState) for b in node._truth_pub.sent]
+        assert [t.effort[1] for t in truths] == [1.0] * 6 + [0.0] + [1.0] * 3
+        assert node._faults.commands_lost == 1
+        frozen = [deserialize_message(b, JointState).position[0] for b in node._hall_pub.sent[-3:]]
+        assert frozen == [frozen[0]] * 3
+        # A run-time change: published at once (stamp of the current sample), effective from the next.
+        assert node.set_parameters(_overrides(fault__pwm_stuck_start=0.0, fault__pwm_stuck_duty=0.25))[0].successful
+        stamp, kinds = fault_messages(node)[-1]
+        assert stamp == 10_000_000 and kinds["pwm_stuck"][2]["fault.pwm_stuck_duty"] == "0.25"
+        assert kinds["pwm_stuck"][1] == "inactive"
+        node._on_command_lockstep(_command(10_000_000, 1.0))
+        assert fault_messages(node)[-1][1]["pwm_stuck"][1] == "active"
+        assert deserialize_message(node._push_rod_pub.sent[-1], JointState).position[1] == round(0.25 * 4095) / 4095
+        bad = node.set_parameters(_overrides(fault__pwm_stuck_duty=2.0))[0]
+        assert not bad.successful and "fault.pwm_stuck_duty" in bad.reason
+    finally:
+        node.destroy_node()
 
 
 # --------------------------------------------------------------------------- reference node

@@ -3,7 +3,9 @@
 :func:`run_figures` writes PNGs (matplotlib's Agg canvas, no display): ``tracking.png`` (a) push-rod
 displacement (mm), (b) drive-side gear angle (rad), (c) expected value and driven-gear angle (rad);
 ``errors.png`` z1 = x1 − x_d (true and measured) and x1 − r; ``estimates.png`` the controller's
-parameter estimates against their true values; ``torque.png`` the control torque. :func:`compare`
+parameter estimates against their true values; ``torque.png`` the control torque. Every injected
+fault (:func:`~ehb_hil.bag.reader.fault_windows`) is a shaded span on each time axis, one colour and
+one legend entry per kind, its kind written at the top of each figure's first axis. :func:`compare`
 overlays runs (z1 and x1 against time) and writes their metrics as a Markdown and a JSON table
 (``ehb-hil compare``). Bags hold SI units; only the push-rod axis is drawn in mm.
 """
@@ -20,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from ehb_hil.bag import BagError, format_value
-from ehb_hil.bag.reader import RunData, read_run
+from ehb_hil.bag.reader import FaultInterval, RunData, fault_windows, read_run
 from ehb_hil.bag.score import EXIT_OK, EXIT_USAGE, OneLineParser, parse_or_exit, run_settings, score_run
 from ehb_hil.core.controllers.ftac import nominal_prior
 from ehb_hil.core.plant import PlantParams
@@ -32,6 +34,9 @@ __all__ = ["COMPARE_COLUMNS", "compare", "main", "run_figures", "true_estimate_v
 COMPARE_COLUMNS: tuple[str, ...] = ("max_abs_e_ideal", "max_abs_z1", "max_abs_z1_settled", "rms_z1",
                                     "overshoot", "peak_abs_u", "rms_u", "diverged")
 _DPI = 100
+#: Span colours of the fault kinds, in order of first appearance (away from the C0-C4 of the lines).
+_FAULT_COLOURS: tuple[str, ...] = ("tab:orange", "tab:purple", "tab:olive", "tab:cyan", "tab:pink",
+                                   "tab:brown", "tab:gray", "gold", "tab:red", "tab:green", "navy")
 
 
 def _figure(rows: int, cols: int = 1, *, size: tuple[float, float] = (9.0, 7.0)):
@@ -48,6 +53,44 @@ def _save(fig, path: Path) -> Path:
     except OSError as exc:
         raise BagError(f"{path}: cannot write the figure: {exc.strerror or exc}") from None
     return path
+
+
+class _FaultMarks:
+    """Draws a run's fault intervals as shaded spans on time axes (one legend entry per kind)."""
+
+    def __init__(self, faults: Sequence[FaultInterval], t: np.ndarray) -> None:
+        finite = t[np.isfinite(t)] if t.size else t
+        self.t_end = float(finite.max()) if finite.size else None
+        self.t_start = float(finite.min()) if finite.size else None
+        kinds = list(dict.fromkeys(f.kind for f in faults))
+        self.colours = {kind: _FAULT_COLOURS[i % len(_FAULT_COLOURS)] for i, kind in enumerate(kinds)}
+        self.spans: list[tuple[str, float, float]] = []
+        for fault in faults:
+            start, end = fault.start_s, fault.end_s
+            if self.t_end is None or not math.isfinite(start):
+                continue
+            end = self.t_end if end is None or not math.isfinite(end) else min(end, self.t_end)
+            start = max(start, self.t_start)
+            if end < start:
+                continue
+            self.spans.append((fault.kind, start, end))
+
+    def draw(self, ax, *, text: bool = False, legend: bool = True) -> None:
+        """Shade every interval on `ax`; label the first of each kind (legend) and write the kinds."""
+        from matplotlib.transforms import blended_transform_factory
+
+        labelled: set[str] = set()
+        for kind, start, end in self.spans:
+            label = f"fault: {kind}" if legend and kind not in labelled else "_nolegend_"
+            labelled.add(kind)
+            colour = self.colours[kind]
+            if end > start:
+                ax.axvspan(start, end, color=colour, alpha=0.18, lw=0, label=label, zorder=0)
+            else:  # a one-sample interval at the plot's end: a line
+                ax.axvline(start, color=colour, alpha=0.5, lw=1.0, label=label, zorder=0)
+            if text:
+                ax.text(start, 0.98, f" {kind}", transform=blended_transform_factory(ax.transData, ax.transAxes),
+                        rotation=90, va="top", ha="left", fontsize=7, color=colour, clip_on=True)
 
 
 def true_estimate_values(params: PlantParams | None = None) -> dict[str, float]:
@@ -82,6 +125,9 @@ def run_figures(data: RunData, out_dir: str | Path, *, score: Mapping[str, Any] 
     dict[str, Path]
         ``tracking``, ``errors``, ``torque`` and, if the controller state has ``est_*`` columns,
         ``estimates``.
+
+    Every fault interval of :func:`~ehb_hil.bag.reader.fault_windows` is shaded on each time axis
+    (an interval without an end runs to the end of the plot).
     """
     out = Path(out_dir)
     try:
@@ -92,6 +138,7 @@ def run_figures(data: RunData, out_dir: str | Path, *, score: Mapping[str, Any] 
     t = data.t
     title = str(score["test_name"]) if score else data.path.name
     written: dict[str, Path] = {}
+    marks = _FaultMarks(fault_windows(data), t)
 
     fig, axes = _figure(3)
     (a,), (b,), (c,) = axes
@@ -110,6 +157,7 @@ def run_figures(data: RunData, out_dir: str | Path, *, score: Mapping[str, Any] 
     c.set_xlabel("time (s)")
     c.set_title("(c) expected value and driven-gear angle")
     for ax in (a, b, c):
+        marks.draw(ax, text=ax is a)
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper right", fontsize=8)
     written["tracking"] = _save(fig, out / "tracking.png")
@@ -125,6 +173,7 @@ def run_figures(data: RunData, out_dir: str | Path, *, score: Mapping[str, Any] 
     b.set_ylabel("error to ideal profile (rad)")
     b.set_xlabel("time (s)")
     for ax in (a, b):
+        marks.draw(ax, text=ax is a)
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper right", fontsize=8)
     written["errors"] = _save(fig, out / "errors.png")
@@ -139,6 +188,7 @@ def run_figures(data: RunData, out_dir: str | Path, *, score: Mapping[str, Any] 
             ax.plot(t, data.state[name], lw=1.0, color="C0", label="estimate")
             if name in truth:
                 ax.axhline(truth[name], color="C3", ls="--", lw=1.0, label="true")
+            marks.draw(ax, legend=ax is axes.flat[0])
             ax.set_title(name, fontsize=9)
             ax.grid(True, alpha=0.3)
             ax.tick_params(labelsize=7)
@@ -161,6 +211,7 @@ def run_figures(data: RunData, out_dir: str | Path, *, score: Mapping[str, Any] 
     ax.set_ylabel("control torque u (N·m)")
     ax.set_xlabel("time (s)")
     ax.set_title(f"{title}: control torque")
+    marks.draw(ax, text=True)
     ax.grid(True, alpha=0.3)
     ax.legend(loc="upper right", fontsize=8)
     written["torque"] = _save(fig, out / "torque.png")

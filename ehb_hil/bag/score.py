@@ -26,7 +26,8 @@ from ehb_hil.core.metrics import METRIC_NAMES, compute_metrics
 from ehb_hil.core.params import SCHEMA
 from ehb_hil.core.sensors import push_rod_to_angle
 
-__all__ = ["Thresholds", "load_thresholds", "main", "run_settings", "score_run", "timing_figures"]
+__all__ = ["Thresholds", "load_thresholds", "main", "refuse_to_overwrite", "run_settings", "score_run",
+           "timing_figures"]
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 _DEFAULT_LEAD = 0.005
@@ -132,11 +133,16 @@ def load_thresholds(path: str | Path) -> Thresholds:
     """
     path = Path(path)
     try:
-        values = yaml.safe_load(path.read_text())
+        values = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise BagError(f"{path}: not UTF-8 text (invalid byte at offset {exc.start})") from None
     except OSError as exc:
         raise BagError(f"{path}: cannot read thresholds: {exc.strerror or exc}") from None
     except yaml.YAMLError as exc:
         raise BagError(f"{path}: not valid YAML: {' '.join(str(exc).split())}") from None
+    except (ValueError, OverflowError, RecursionError, AttributeError, IndexError, KeyError, TypeError) as exc:
+        # PyYAML's constructors let these through (a 5000-digit int, !!timestamp x, !!bool maybe, ...).
+        raise BagError(f"{path}: not valid YAML: {type(exc).__name__}: {' '.join(str(exc).split())}") from None
     return Thresholds.from_mapping(values or {}, source=str(path))
 
 
@@ -190,6 +196,8 @@ def timing_figures(data: RunData) -> dict[str, Any]:
     """
     stamps = data.stamp_ns
     raw_truth = data.topic_stamps_ns.get(TRUTH_TOPIC, stamps)
+    if stamps.size:  # a realtime run starts at its first reference sample: count within the run only
+        raw_truth = raw_truth[(raw_truth >= stamps[0]) & (raw_truth <= stamps[-1])]
     result: dict[str, Any] = {"samples": int(stamps.size), "duplicate_stamps": int(raw_truth.size - stamps.size)}
     if stamps.size >= 2:
         periods = np.diff(stamps) / 1e9
@@ -345,7 +353,18 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--plots", metavar="DIR", help="write the figures (PNG) into DIR")
     p.add_argument("--report", metavar="FILE", help="write a Markdown report to FILE")
     p.add_argument("--thresholds", metavar="FILE", help="YAML file of pass/fail thresholds")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --report file or the figures "
+                   "in a non-empty --plots directory")
     return p
+
+
+def refuse_to_overwrite(path: Path, *, force: bool, what: str) -> None:
+    """Raise BagError if ``path`` holds something (a file, or a non-empty directory) and not ``force``."""
+    if force or not path.exists():
+        return
+    if path.is_dir() and not any(path.iterdir()):
+        return
+    raise BagError(f"{path}: {what} exists (use --force to overwrite it)")
 
 
 def main(argv: Sequence[str] | None = None, *, prog: str = "ehb-hil score") -> int:
@@ -369,6 +388,9 @@ def main(argv: Sequence[str] | None = None, *, prog: str = "ehb-hil score") -> i
 
             plot_dir = Path(args.plots) if args.plots else Path(args.report).resolve().parent / (
                 Path(args.report).stem + "_figures")
+            refuse_to_overwrite(plot_dir, force=args.force, what="the figure directory")
+            if args.report:
+                refuse_to_overwrite(Path(args.report), force=args.force, what="the report")
             figures = {k: str(v) for k, v in run_figures(data, plot_dir, score=score).items()}
             score["figures"] = figures
         if args.report:

@@ -3,7 +3,8 @@
 :func:`write_run_bag` turns a :class:`~ehb_hil.core.offline.RunRecord` into a Jazzy rosbag2 bag
 (metadata.yaml version 8, one MCAP file) with the README's topics: ``/ehb/truth``,
 ``/ehb/sensors/hall``, ``/ehb/sensors/push_rod``, ``/ehb/command``, ``/ehb/reference``,
-``/ehb/controller/state`` and (optionally) ``/diagnostics``. Header stamps and log times are the
+``/ehb/controller/state`` and (optionally) ``/diagnostics`` and ``/ehb/faults`` (given fault
+intervals in the plant's format, :func:`fault_messages`). Header stamps and log times are the
 sample time; every float array is filled (NaN where a value is not measured); values are SI units.
 The bag's ``run.yaml`` sidecar records the test name, profile start, push-rod lead and, if given,
 the parameters. Used by the scoring tests and to score offline runs with the bag tools.
@@ -12,7 +13,7 @@ the parameters. Used by the scoring tests and to score offline runs with the bag
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,7 @@ import yaml
 from ehb_hil.bag import RUN_METADATA_FILE, BagError
 from ehb_hil.core.offline import RunRecord
 
-__all__ = ["TOPIC_TYPES", "write_run_bag"]
+__all__ = ["FAULTS_TOPIC_TYPE", "TOPIC_TYPES", "fault_messages", "write_run_bag"]
 
 #: Topic -> ROS message type of the bags :func:`write_run_bag` writes (README topics table).
 TOPIC_TYPES: dict[str, str] = {
@@ -35,6 +36,9 @@ TOPIC_TYPES: dict[str, str] = {
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
 }
 
+#: ``/ehb/faults`` and its type, written only when :func:`write_run_bag` is given faults.
+FAULTS_TOPIC_TYPE: tuple[str, str] = ("/ehb/faults", "diagnostic_msgs/msg/DiagnosticArray")
+
 _NAN = math.nan
 _STATE_NAMES = ("x1_hat", "x2_hat", "x3_hat", "x4_hat")
 
@@ -43,6 +47,91 @@ def _typestore():
     from rosbags.typesys import Stores, get_typestore
 
     return get_typestore(Stores.ROS2_JAZZY)
+
+
+def _fault_specs(faults: Sequence[Any]) -> list[tuple[str, float, float | None, dict[str, Any]]]:
+    specs = []
+    for fault in faults:
+        if isinstance(fault, Mapping):
+            kind, start, end, values = fault["kind"], fault["start_s"], fault.get("end_s"), fault.get("values")
+        else:
+            kind, start, end, *rest = tuple(fault)
+            values = rest[0] if rest else None
+        specs.append((str(kind), float(start), None if end is None else float(end), dict(values or {})))
+    return specs
+
+
+def _fault_status(kind: str, active: bool, window: tuple[float, float | None, dict[str, Any]], types):
+    Status, KeyValue = types["diagnostic_msgs/msg/DiagnosticStatus"], types["diagnostic_msgs/msg/KeyValue"]
+    start, end, values = window
+    pairs = {"kind": kind, "start": repr(float(start)), "end": "-1.0" if end is None else repr(float(end)),
+             "active": "true" if active else "false"}
+    pairs.update({str(k): repr(v) if isinstance(v, float) else str(v) for k, v in values.items()
+                  if k not in pairs})
+    return Status(level=1 if active else 0, name=f"ehb_hil/fault/{kind}",
+                  message="active" if active else "inactive", hardware_id="ehb_hil",
+                  values=[KeyValue(key=k, value=v) for k, v in pairs.items()])
+
+
+def fault_messages(faults: Sequence[Any], t: Sequence[float] | np.ndarray) -> list[tuple[int, bytes]]:
+    """The ``/ehb/faults`` messages the plant publishes for these fault intervals on samples `t`.
+
+    The plant's format: a ``diagnostic_msgs/DiagnosticArray`` stamped with the sample time of the
+    change, one ``DiagnosticStatus`` per configured fault kind (name ``ehb_hil/fault/<kind>``, level
+    WARN and message ``active`` while active, OK and ``inactive`` otherwise, values ``kind``,
+    ``start``, ``end`` (-1: none), ``active`` (``true``/``false``) and the fault's own values); one
+    message at the first sample (start-up), one at each sample where a fault turns on or off.
+
+    Parameters
+    ----------
+    faults : sequence
+        ``(kind, start_s, end_s, values)`` tuples (:class:`~ehb_hil.bag.reader.FaultInterval`) or
+        mappings with those keys; ``end_s`` None: active to the end. An interval holds on the
+        samples ``start_s <= t < end_s`` (edges within 1 ns of a sample count as on it).
+    t : array-like
+        The sample times (s), increasing.
+
+    Returns
+    -------
+    list of (int, bytes)
+        Stamp (ns) and CDR bytes of each message, in time order.
+    """
+    store = _typestore()
+    types = store.types
+    Header, Time = types["std_msgs/msg/Header"], types["builtin_interfaces/msg/Time"]
+    DiagnosticArray = types["diagnostic_msgs/msg/DiagnosticArray"]
+    t = np.asarray(t, dtype=float)
+    if not t.size:
+        return []
+    specs = _fault_specs(faults)
+    kinds = list(dict.fromkeys(kind for kind, *_ in specs))
+    active = np.zeros((len(kinds), t.size), dtype=bool)
+    window_of = np.full((len(kinds), t.size), -1, dtype=np.int64)  # the interval each sample belongs to
+    for i, (kind, start, end, _) in enumerate(specs):
+        row = kinds.index(kind)
+        on = (t >= start - 1e-9) & ((t < end - 1e-9) if end is not None else True)
+        active[row] |= on
+        window_of[row, on] = i
+    changes = np.zeros(t.size, dtype=bool)
+    changes[0] = True
+    if t.size > 1:
+        changes[1:] = np.any(active[:, 1:] != active[:, :-1], axis=0)
+    out = []
+    for k in np.flatnonzero(changes):
+        ns = int(round(float(t[k]) * 1e9))
+        statuses = []
+        for row, kind in enumerate(kinds):
+            i = int(window_of[row, k])
+            if i < 0:  # inactive: report the next interval of this kind (else its last one)
+                mine = [j for j, s in enumerate(specs) if s[0] == kind]
+                later = [j for j in mine if specs[j][1] > t[k]]
+                i = later[0] if later else mine[-1]
+            _, start, end, values = specs[i]
+            statuses.append(_fault_status(kind, bool(active[row, k]), (start, end, values), types))
+        msg = DiagnosticArray(header=Header(stamp=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000),
+                                            frame_id=""), status=statuses)
+        out.append((ns, bytes(store.serialize_cdr(msg, DiagnosticArray.__msgtype__))))
+    return out
 
 
 def write_run_bag(
@@ -54,6 +143,7 @@ def write_run_bag(
     duty: np.ndarray | None = None,
     config: Mapping[str, Any] | None = None,
     diagnostics: Mapping[str, Mapping[str, Any]] | None = None,
+    faults: Sequence[Any] | None = None,
 ) -> Path:
     """Write the bag a lockstep run of the nodes would record for `record`.
 
@@ -76,6 +166,10 @@ def write_run_bag(
     diagnostics : Mapping, optional, keyword-only
         ``{"ehb_hil/controller": {key: value, ...}, ...}``: one ``/diagnostics`` message stamped with
         the last sample time, all statuses OK, values formatted with ``str``.
+    faults : sequence, optional, keyword-only
+        Fault intervals ``(kind, start_s, end_s or None, values)`` on the record's time base:
+        written as ``/ehb/faults`` in the plant's format (:func:`fault_messages`). The signals are
+        not changed (the offline record has no faults); None or empty: no ``/ehb/faults`` topic.
 
     Returns
     -------
@@ -117,9 +211,15 @@ def write_run_bag(
         with Writer(path, version=8, storage_plugin=StoragePlugin.MCAP) as writer:
             conns = {topic: writer.add_connection(topic, msgtype, typestore=store)
                      for topic, msgtype in TOPIC_TYPES.items() if topic != "/diagnostics" or diagnostics}
+            fault_queue = fault_messages(faults, record.t) if faults else []
+            if fault_queue:
+                conns[FAULTS_TOPIC_TYPE[0]] = writer.add_connection(*FAULTS_TOPIC_TYPE, typestore=store)
+            fault_queue.reverse()
             ns_all = np.rint(record.t * 1e9).astype(np.int64)
             for k in range(n):
                 ns = int(ns_all[k])
+                while fault_queue and fault_queue[-1][0] <= ns:
+                    writer.write(conns[FAULTS_TOPIC_TYPE[0]], *fault_queue.pop())
                 stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
                 x = record.x[k]
                 xd = record.xd[k]

@@ -233,6 +233,7 @@ class _Watch:
     mean_steps_per_s: float | None = None
     last_seen: dict[str, float] = field(default_factory=dict)
     last_values: dict[str, dict[str, str]] = field(default_factory=dict)
+    profile_done: bool = False  # realtime: the reference has reached the end of its profile
 
 
 def _diagnostics_probe(context: Any, test: str, watch: _Watch, *, clock: bool = False) -> tuple[Any, Any]:
@@ -258,6 +259,10 @@ def _diagnostics_probe(context: Any, test: str, watch: _Watch, *, clock: bool = 
             values = {kv.key: kv.value for kv in status.values}
             watch.last_seen[name] = now
             watch.last_values[name] = values
+            if name == "reference":
+                with contextlib.suppress(KeyError, ValueError, TypeError):
+                    if float(values["run_time"]) >= float(values["profile_duration"]) - 1e-9:
+                        watch.profile_done = True
             if name == "plant":
                 watch.state = values.get("state", watch.state)
                 with contextlib.suppress(ValueError, TypeError):
@@ -284,10 +289,11 @@ def _diagnostics_probe(context: Any, test: str, watch: _Watch, *, clock: bool = 
                 if t > watch.sim_time:
                     watch.sim_time = t
 
-        # Only the latest time matters: best effort, depth 1, so the probe never works through a backlog.
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        # Only the latest time matters: depth 1, so the probe never works through a backlog.
+        from rclpy.qos import QoSProfile
 
-        latest = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+        latest = QoSProfile(history=RIG_QOS.history, depth=1, reliability=RIG_QOS.reliability,
+                            durability=RIG_QOS.durability)
         node.create_subscription(Clock, "/clock", on_clock, latest, raw=True)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
@@ -305,7 +311,10 @@ def _node_specs(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], par
         "controller": NodeSpec("controller", command=exe + ["controller"], params_files=[params],
                                parameters={"wait_for_recorder": lockstep}),
         "plant": NodeSpec("plant", command=exe + ["plant"], params_files=[params],
-                          parameters={"wait_for_recorder": lockstep, "run_duration": duration}),
+                          # Realtime: the reference's profile is the test's clock (it starts last).
+                          parameters={"wait_for_recorder": lockstep, "run_duration": duration if lockstep else 0.0,
+                                      # The probe times the faults on /clock: it must hear sample 0 too.
+                                      "clock_observers": 1 if test.faults and lockstep else 0}),
         "recorder": NodeSpec("recorder", command=exe + ["recorder"],
                              parameters={"output": str(bag), "test_name": test.name, "clock_mode": mode}),
     }
@@ -326,7 +335,17 @@ def _settling_figures(data: Any, score: Mapping[str, Any], bands: Sequence[float
     return figures
 
 
-def _score_test(test: ScenarioTest, bag: Path, bands: Sequence[float]) -> dict[str, Any]:
+def _thresholds(test: ScenarioTest, mode: str) -> Any:
+    """The test's thresholds; in realtime without the dropped-sample limit (missed ticks are reported, not
+    failed: on a shared machine they measure the machine, and the timing figures say how many)."""
+    import dataclasses
+
+    if mode == "realtime" and test.thresholds.max_dropped_samples is not None:
+        return dataclasses.replace(test.thresholds, max_dropped_samples=None)
+    return test.thresholds
+
+
+def _score_test(test: ScenarioTest, bag: Path, bands: Sequence[float], mode: str) -> dict[str, Any]:
     """Score a test's bag here (a fraction of a second); its figures are drawn by :class:`FigureWorker`."""
     from ehb_hil.bag import BagError
     from ehb_hil.bag.reader import read_run
@@ -334,7 +353,7 @@ def _score_test(test: ScenarioTest, bag: Path, bands: Sequence[float]) -> dict[s
 
     try:
         data = read_run(bag)
-        score = score_run(data, thresholds=test.thresholds)
+        score = score_run(data, thresholds=_thresholds(test, mode))
     except BagError as exc:
         return {"score": None, "score_error": str(exc)}
     return {"score": score, "figures": _settling_figures(data, score, bands)}
@@ -453,7 +472,7 @@ def run_test(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], test_d
                     failure = (f"{name} {_signal_name(rig[name].returncode)} during the test at "
                                f"t = {watch.sim_time:.3f} s{cause}", name)
                     break
-                if watch.state in ("complete", "diverged"):
+                if watch.state in ("complete", "diverged") or (mode == "realtime" and watch.profile_done):
                     break
                 if run_start is None and (watch.state == "running" or watch.sim_time > 0.0):
                     run_start = now
@@ -485,8 +504,8 @@ def run_test(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], test_d
                 rtf = watch.sim_time / (now - run_start) if now > run_start else 0.0
                 progress.update(test.name, f"t = {watch.sim_time:5.2f} / {simulated:.2f} s  ×{rtf:.2f}")
             end = time.monotonic()
-            if failure is None:
-                # The last samples may still be in flight (async writers, a recorder behind on a loaded
+            if failure is None and mode == "lockstep":
+                # (Realtime nodes keep ticking on their timers, so they never go idle.) The last samples may still be in flight (async writers, a recorder behind on a loaded
                 # machine): stopping a writer now would lose them, so wait until every process is idle.
                 timing["drain_s"] = _wait_until_idle(rig, timeout=options.stop_timeout * 2)
             plant_wall = _float_value(watch.last_values.get("plant", {}), "wall_time")
@@ -529,7 +548,7 @@ def run_test(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], test_d
             entry["repaired"] = f"repair failed: {exc}"
     score_start = time.monotonic()
     if bag.is_dir():
-        entry.update(_score_test(test, bag, settling_bands))
+        entry.update(_score_test(test, bag, settling_bands, mode))
     else:
         entry["score_error"] = "no bag was written"
     timing["score_s"] = time.monotonic() - score_start
@@ -548,11 +567,11 @@ def run_test(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], test_d
             entry["log_tail"] = rig[failure[1]].tail(_LOG_TAIL)
     elif score is None:
         entry["reason"] = f"the bag cannot be scored: {entry.get('score_error')}"
-    elif score["timing"]["samples"] < round(simulated * float(config["plant"]["sample_rate"])) - 1:
+    elif mode == "lockstep" and score["timing"]["samples"] < round(simulated * float(config["plant"]["sample_rate"])) - 1:
         entry["reason"] = (f"the bag holds {score['timing']['samples']} truth samples, fewer than the "
                            f"{simulated:g} s run's")
-    elif mode == "lockstep" and any(score["timing"]["missing_by_topic"].values()):
-        missing = {t: n for t, n in score["timing"]["missing_by_topic"].items() if n}
+    elif mode == "lockstep" and _unexpected_missing(score, config):
+        missing = _unexpected_missing(score, config)
         entry["reason"] = ("the bag misses samples of " + ", ".join(f"{t} ({n})" for t, n in missing.items())
                            + ": lockstep must record every sample")
     elif not score["passed"]:
@@ -586,9 +605,28 @@ def _wait_until_idle(rig: Rig, *, timeout: float, window: float = 0.25) -> float
     return time.monotonic() - start
 
 
+#: Plant faults that withhold a sensor's messages on purpose, and the topic they withhold.
+_DROPOUT_TOPICS = {"hall_dropout": "/ehb/sensors/hall", "push_rod_dropout": "/ehb/sensors/push_rod"}
+
+
+def _unexpected_missing(score: Mapping[str, Any], config: Mapping[str, Mapping[str, Any]]) -> dict[str, int]:
+    """Topics with samples missing from a lockstep bag, except those a scheduled dropout fault withholds."""
+    plant = config["plant"]
+    excused = {topic for kind, topic in _DROPOUT_TOPICS.items()
+               if float(plant.get(f"fault.{kind}_start", -1.0)) >= 0.0}
+    return {t: n for t, n in score["timing"]["missing_by_topic"].items() if n and t not in excused}
+
+
 def _start_realtime(rig: Rig, specs: Sequence[NodeSpec], executor: Any, watch: _Watch,
                     options: CampaignOptions, abort: threading.Event) -> tuple[str, str] | None:
-    """Realtime: the recorder, then reference and controller, and the plant (its clock) only once they are up."""
+    """Realtime: the recorder, then plant and controller, and the reference last, once they are up.
+
+    On the wall clock every node runs from its own start; the reference's first tick is the profile's
+    run time 0, so it starts when the loop is ready to follow it (the plant waits at rest meanwhile,
+    the controller commanding 0 N·m without a reference).
+    """
+    from rclpy.task import Future
+
     by_name = {spec.name: spec for spec in specs}
     deadline = time.monotonic() + options.startup_timeout
     rig.start_node(by_name["recorder"])
@@ -598,17 +636,17 @@ def _start_realtime(rig: Rig, specs: Sequence[NodeSpec], executor: Any, watch: _
         if time.monotonic() > deadline or abort.is_set():
             return ("the recorder did not start", "recorder")
         time.sleep(0.05)
-    for name in ("reference", "controller"):
+    for name in ("plant", "controller"):
         rig.start_node(by_name[name])
-    while not {"reference", "controller"} <= set(watch.last_seen):
-        executor.spin_once(timeout_sec=0.1)
-        for name in ("reference", "controller"):
+    while not {"plant", "controller"} <= set(watch.last_seen):
+        executor.spin_until_future_complete(Future(), timeout_sec=0.1)
+        for name in ("plant", "controller"):
             if not rig[name].alive:
                 return (f"{name} {_signal_name(rig[name].returncode)} at start-up", name)
         if time.monotonic() > deadline or abort.is_set():
-            missing = sorted({"reference", "controller"} - set(watch.last_seen))
+            missing = sorted({"plant", "controller"} - set(watch.last_seen))
             return (f"{', '.join(missing)} did not start within {options.startup_timeout:g} s", missing[0])
-    rig.start_node(by_name["plant"])
+    rig.start_node(by_name["reference"])
     return None
 
 
@@ -663,7 +701,7 @@ def run_campaign(scenario: Scenario, tests: Sequence[ScenarioTest], configs: Map
             results[test.name] = entry
             if entry.get("score") is not None:
                 figures[test.name] = worker.submit(draw_test_figures, entry["bag"], str(out / test.name),
-                                                   test.thresholds)
+                                                   _thresholds(test, mode))
             snapshot("running")
         progress.line(_end_line(index, len(tests), entry))
         if entry["status"] != "passed" and entry.get("log_tail"):

@@ -13,6 +13,7 @@ from typing import Any, Mapping
 from ehb_hil.core.controllers.base import ControlLaw
 from ehb_hil.core.controllers.ftac import ESTIMATES, FiniteTimeAdaptiveController, FtacGains, nominal_prior
 from ehb_hil.core.controllers.pid import LoadAnglePid, PidGains
+from ehb_hil.core.faults import FaultInjector, FaultSchedule, FaultyHall, FaultyPlant, FaultyPushRod
 from ehb_hil.core.observer import TwoMassObserver
 from ehb_hil.core.offline import Rig
 from ehb_hil.core.plant import Disturbance, Plant, PlantParams, make_disturbance
@@ -21,7 +22,7 @@ from ehb_hil.core.sensors import HallSensor, PwmPushRodSensor
 
 __all__ = [
     "plant_params", "nominal_params", "build_disturbance", "build_plant", "build_hall", "build_push_rod",
-    "build_reference", "build_observer", "build_law", "build_rig",
+    "build_reference", "build_observer", "build_law", "build_faults", "build_rig",
 ]
 
 Params = Mapping[str, Any]
@@ -66,6 +67,11 @@ def build_push_rod(plant: Params) -> PwmPushRodSensor:
         seed=plant["push_rod.seed"])
 
 
+def build_faults(plant: Params, plant_model: Plant, hall: HallSensor, push_rod: PwmPushRodSensor) -> FaultInjector:
+    """The fault schedule of the ``plant`` parameters applied to these plant and sensors."""
+    return FaultInjector(FaultSchedule(plant), plant_model, hall, push_rod, plant["sample_rate"])
+
+
 def build_reference(reference: Params) -> Reference:
     return Reference(ReferenceSpec(
         profile=reference["profile"], amplitude=reference["amplitude"], period=reference["period"],
@@ -108,10 +114,33 @@ def build_law(controller: Params) -> ControlLaw:
 
 
 def build_rig(config: Mapping[str, Params]) -> Rig:
-    """All parts of one offline run from the full parameter set of the three nodes."""
+    """All parts of one offline run from the full parameter set of the three nodes.
+
+    Raises
+    ------
+    ValueError
+        A combination the schema cannot see (one line), including values whose derived quantities
+        overflow, divide by zero or would need more memory than there is (e.g. ftac.phi = 5e-324,
+        reference.period = 1e-12).
+    """
+    try:
+        return _build_rig(config)
+    except (OverflowError, ZeroDivisionError, MemoryError, FloatingPointError) as exc:
+        detail = " ".join(str(exc).split()) or type(exc).__name__
+        raise ValueError(f"the parameters give an unusable model ({type(exc).__name__}: {detail})") from None
+
+
+def _build_rig(config: Mapping[str, Params]) -> Rig:
     plant, controller, reference = config["plant"], config["controller"], config["reference"]
     ref = build_reference(reference)
-    return Rig(plant=build_plant(plant), hall=build_hall(plant), push_rod=build_push_rod(plant),
+    plant_model, hall, push_rod = build_plant(plant), build_hall(plant), build_push_rod(plant)
+    injector = build_faults(plant, plant_model, hall, push_rod)
+    if injector.schedule.configured_kinds:
+        # The same injector as the plant node's, driven by the offline loop's calls (one step per
+        # sample). The dropouts are the transport's: the offline loop has no messages to drop.
+        plant_model, hall, push_rod = (FaultyPlant(plant_model, injector), FaultyHall(hall, injector),
+                                       FaultyPushRod(push_rod, injector))
+    return Rig(plant=plant_model, hall=hall, push_rod=push_rod,
                observer=build_observer(controller), law=build_law(controller),
                reference=ref.table(1.0 / controller["control_rate"]),
                push_rod_lead=controller["observer.push_rod_lead"], profile_start=ref.profile_start)

@@ -436,6 +436,36 @@ def _clock_mode() -> ParamSpec:
     return _choice("clock_mode", "lockstep", _CLOCK_MODES,
                    "lockstep: the plant owns /clock and waits for each command; realtime: wall clock")
 
+# The plant's scheduled faults (ehb_hil/core/faults.py): a window [start, end) of run time per kind; the
+# push-rod dropout is declared above (its descriptions predate the others). Kept in step with
+# faults.FAULT_KINDS by test/test_faults.py.
+_FAULT_WINDOWS: tuple[tuple[str, str], ...] = (
+    ("hall_freeze", "the Hall sensor holds its last value"),
+    ("push_rod_freeze", "the push rod holds its last value"),
+    ("hall_dropout", "no Hall message is published"),
+    ("noise_burst", "extra noise is added to the push rod"),
+    ("push_rod_delay", "the push rod lags by fault.push_rod_delay_samples more"),
+    ("pwm_stuck", "the push rod reads fault.pwm_stuck_duty"),
+    ("kd_drift", "k_d drifts at fault.kd_drift_rate"),
+    ("deadzone_drift", "the dead-zone width drifts at fault.deadzone_drift_rate"),
+    ("command_loss", "received commands are dropped"),
+)
+
+
+def _fault_window_specs() -> list[ParamSpec]:
+    specs = []
+    for kind, what in _FAULT_WINDOWS:
+        specs.append(_finite(f"fault.{kind}_start", -1.0, f"Run time from which {what}, < 0 = never (s)", "s"))
+        specs.append(_finite(f"fault.{kind}_end", -1.0, f"Run time at which the {kind} fault ends, < 0 = never (s)",
+                             "s"))
+    # The torque limit (plant.torque_limit > 0) applies from its start, by default from the beginning.
+    specs.append(_finite("fault.torque_limit_start", 0.0,
+                         "Run time from which plant.torque_limit > 0 applies, < 0 = never (s)", "s"))
+    specs.append(_finite("fault.torque_limit_end", -1.0,
+                         "Run time at which plant.torque_limit stops applying, < 0 = never (s)", "s"))
+    return specs
+
+
 _PLANT_SPECS: list[ParamSpec] = [
     *_physical_specs("", _PLANT_CONSTANTS, nominal=False),
     _positive("integration_rate", 10000.0, "RK4 sub-step rate of the plant integration (Hz)", "Hz"),
@@ -476,10 +506,25 @@ _PLANT_SPECS: list[ParamSpec] = [
               "Lockstep: wall time after which an unanswered sample is published again (s)", "s"),
     ParamSpec("wait_for_recorder", False,
               "Lockstep: start only once a recorder also subscribes to every sample topic the plant publishes"),
+    ParamSpec("clock_observers", 0,
+              "Lockstep: further /clock subscribers (e.g. a campaign's probe timing faults) to wait for",
+              minimum=0, maximum=100),
     _finite("fault.push_rod_dropout_start", -1.0,
             "Run time from which no push-rod message is published, < 0 = never (s)", "s"),
     _finite("fault.push_rod_dropout_end", -1.0,
             "Run time at which push-rod messages resume, < 0 = never (s)", "s"),
+    *_fault_window_specs(),
+    _non_negative("fault.noise_burst_sigma", 5e-5,
+                  "Std of the extra push-rod displacement noise during the noise burst (m)", "m"),
+    ParamSpec("fault.push_rod_delay_samples", 5, "Extra push-rod delay during the added-delay fault, in samples",
+              minimum=0, maximum=1000),
+    ParamSpec("fault.pwm_stuck_duty", 0.5, "PWM duty the push rod reads while stuck, 0..1", minimum=0.0,
+              maximum=1.0),
+    ParamSpec("fault.kd_drift_rate", -0.02, "Relative rate of change of k_d during its drift (1/s)", "1/s",
+              minimum=-10.0, maximum=10.0),
+    ParamSpec("fault.deadzone_drift_rate", 0.05,
+              "Relative rate of change of the dead-zone width (β_l and β_r) during its drift (1/s)", "1/s",
+              minimum=-10.0, maximum=10.0),
 ]
 
 _CONTROLLER_SPECS: list[ParamSpec] = [

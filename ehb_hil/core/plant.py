@@ -431,8 +431,25 @@ class Plant:
 
     @property
     def torque_limit(self) -> float | None:
-        """Symmetric actuator limit (N·m), None if off."""
+        """Symmetric actuator limit (N·m), None if off; settable (a fault switches it at run time)."""
         return self._torque_limit
+
+    @torque_limit.setter
+    def torque_limit(self, limit: float | None) -> None:
+        self._torque_limit = None if limit is None else _require_positive("torque_limit", limit, "N·m")
+
+    def set_params(self, params: PlantParams) -> None:
+        """Replace the physical constants from the next step on, keeping the state (a parameter drift).
+
+        Raises
+        ------
+        ValueError
+            ``params`` is not a PlantParams.
+        """
+        if not isinstance(params, PlantParams):
+            raise ValueError(f"params must be a PlantParams, got {type(params).__name__}")
+        self._params = params
+        self._configure_fast_path()
 
     @property
     def integration_rate(self) -> float:

@@ -190,6 +190,9 @@ class PwmPushRodSensor:
         self._seed = seed
         # Keep the seed sequence so reset() replays the same stream even when seed is None.
         self._seed_sequence = np.random.SeedSequence(seed)
+        # The noise-burst fault's generator: a stream of its own, so the sensor's noise is unchanged.
+        self._burst_sequence = np.random.SeedSequence(self._seed_sequence.entropy, spawn_key=(1,))
+        self._extra_noise_std = 0.0
         self._levels = (1 << self._bits) - 1
         self._resolution = self._span / self._levels
         self._metres_per_rad = self._lead / _TWO_PI
@@ -220,9 +223,33 @@ class PwmPushRodSensor:
         """Ball-screw lead (m per revolution)."""
         return self._lead
 
+    @property
+    def extra_noise_std(self) -> float:
+        """Std of extra displacement noise added at each capture (m), 0 = none (the noise-burst fault).
+
+        Drawn from a generator of its own (seeded from ``seed``), so the regular noise sequence is
+        the same with or without it; ``reset`` restarts it too but keeps this value.
+        """
+        return self._extra_noise_std
+
+    @extra_noise_std.setter
+    def extra_noise_std(self, std: float) -> None:
+        std = _finite("extra_noise_std", std, "m")
+        if std < 0.0:
+            raise ValueError(f"extra_noise_std must be >= 0 (m), got {std!r}")
+        self._extra_noise_std = std
+
+    def reading_for_duty(self, duty: float, capture_time: float) -> PushRodReading:
+        """The decoded reading of a PWM duty (0..1, quantised to the decoder's codes), e.g. a stuck duty."""
+        duty = _finite("duty", duty, "")
+        code = 0 if duty <= 0.0 else (self._levels if duty >= 1.0 else int(duty * self._levels + 0.5))
+        return PushRodReading(displacement=self._range_min + code * self._resolution, duty=code / self._levels,
+                              capture_time=capture_time)
+
     def reset(self) -> None:
-        """Forget all captures and restart the noise generator from its seed."""
+        """Forget all captures and restart the noise generators from their seed."""
         self._rng = np.random.Generator(np.random.PCG64(self._seed_sequence))
+        self._burst_rng = np.random.Generator(np.random.PCG64(self._burst_sequence))
         self._noise_block: list[float] = []
         self._noise_index = 0
         # The reading returned is always the oldest kept capture, so the buffer holds delay + 1.
@@ -242,7 +269,10 @@ class PwmPushRodSensor:
         return value
 
     def _capture(self, period: int, x1: float) -> None:
-        duty = ((x1 * self._metres_per_rad + self._noise()) - self._range_min) / self._span
+        displacement = x1 * self._metres_per_rad + self._noise()
+        if self._extra_noise_std > 0.0:
+            displacement += self._extra_noise_std * self._burst_rng.standard_normal()
+        duty = (displacement - self._range_min) / self._span
         if duty <= 0.0:
             code = 0
         elif duty >= 1.0:

@@ -31,6 +31,17 @@ What the observer does while an input is missing or stale, and why (both modes):
   zero the velocities of a moving load) or from a state frozen at the start of the gap.
 * A non-finite estimate resets the observer; a non-finite torque resets the law (estimates back to
   the prior): without that a single NaN would hold the loop at zero torque for good.
+
+Malformed input messages (both modes): every Hall, push-rod and reference message is validated while
+its raw bytes are read (:data:`REJECT_REASONS`, the bounds :data:`HALL_BOUND`,
+:data:`PUSH_ROD_BOUND`, :data:`DUTY_BOUND`, :data:`REFERENCE_BOUNDS`; stamps older than the input's
+latest accepted one or implausibly far ahead). A rejected message is never used: it is as if it had
+not arrived, so a sensor sending only bad messages goes stale after ``sensor_timeout`` and the torque
+is zero from then on, ERROR on /diagnostics, until its next good sample. In lockstep a sensor
+message rejected for its values (NaN/inf, out of bounds) with a valid stamp S is not waited for at
+S, and a reference rejected that way answers S at once with zero torque. Each rejection is counted
+by input and reason (``rejected_<input>_<reason>`` on /diagnostics, level WARN in a period with
+rejections); nothing a message holds can make a callback raise.
 """
 
 from __future__ import annotations
@@ -38,14 +49,13 @@ from __future__ import annotations
 import math
 import struct
 import time
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -54,9 +64,8 @@ from ehb_hil.core.sensors import push_rod_to_angle
 from ehb_hil.nodes.common import (
     NAN, RIG_QOS, TOPIC_COMMAND, TOPIC_CONTROLLER_STATE, TOPIC_DIAGNOSTICS, TOPIC_HALL, TOPIC_PUSH_ROD,
     TOPIC_REFERENCE, RawPublisher, StartupError, declare_schema_parameters, diagnostic_status, joint_state, run_node,
-    stamp_to_ns,
 )
-from ehb_hil.nodes.plant_node import CdrTemplate
+from ehb_hil.nodes.plant_node import CdrTemplate, node_clock_reader
 
 __all__ = ["ControllerNode", "main"]
 
@@ -73,75 +82,202 @@ _RING_SIZE = 1 << 16
 _GIVE_UP_RESENDS = 2
 _OVERRUN_FACTOR = 1.5
 _NEVER = -1  # stamp of an input not received yet (stamps are >= 0)
+_NO_REFERENCE = (NAN,) * 5  # x_d of a rejected (lockstep) or not yet received reference: a fault
 
 
-# ---------------------------------------------------------------------- wire decoding
+# ---------------------------------------------------------------------- wire decoding and validation
 # The inputs arrive as raw CDR bytes (``raw=True``) and only the few numbers the controller needs
 # are read: rclpy's deserialisation builds a full Python message (header, names, three arrays)
 # at 26 µs per JointState and 35 µs per JointTrajectory, i.e. 90 µs per lockstep step against a law
-# of 50 µs. Layout (XCDR1, little endian, ROS 2 default): 4-byte encapsulation header, then the
-# fields with each primitive aligned to its size relative to the end of that header.
-_HEADER = struct.Struct("<iII").unpack_from  # header.stamp.sec, .nanosec, length of header.frame_id
-_U32 = struct.Struct("<I").unpack_from
-_F64 = struct.Struct("<d").unpack_from
-_CDR_LE = 1  # second byte of the encapsulation header: CDR little endian
+# of 50 µs. Layout (XCDR1, ROS 2 default): 4-byte encapsulation header (0, 1 = little endian or
+# 0, 0 = big endian), then the fields with each primitive aligned to its size relative to the end
+# of that header.
+#
+# Every message is validated while it is read, and a bad one raises :class:`Rejected` with one of
+# :data:`REJECT_REASONS` (never anything else: garbage bytes cannot make a decoder raise another
+# exception, allocate by a count read from the wire, or loop more than the bytes allow):
+#
+# * ``malformed``: not decodable (truncated, garbage, another encapsulation, a sequence or string
+#   longer than the message);
+# * ``names``: the joint names are not the protocol's (hall: [drive_gear]; push rod: [push_rod,
+#   pwm_duty]; reference: [driven_gear]);
+# * ``length``: an array of the wrong length (JointState position not one per name, velocity or
+#   effort neither empty nor one per name; reference not exactly one point with one position,
+#   velocity and acceleration and three effort values);
+# * ``stamp``: an invalid stamp (sec < 0 or nanosec >= 1e9); the nodes add the stamps older than
+#   the last accepted sample of that input and those implausibly far ahead (see the handlers);
+# * ``non_finite``: NaN or ±inf in a value read;
+# * ``range``: a finite value beyond the sanity bounds below.
+REJECT_REASONS = ("malformed", "names", "length", "stamp", "non_finite", "range")
+#: |motor angle| of the Hall sensor (rad): 1e4 rad of motor is 500 rad of driven gear at i = 20.
+HALL_BOUND = 1.0e4
+#: |push-rod displacement| (m), and |PWM duty| (a decoded duty is 0..1).
+PUSH_ROD_BOUND = 1.0
+DUTY_BOUND = 1.0
+#: |x_d|, |x_d'|, …, |x_d''''|, |r| (rad, rad/s, …, rad/s⁴, rad): an angle of at most 1e4 rad that
+#: changes on a time scale of no less than one 1 ms control period, |x_d^(j)| <= 1e4 rad · (1 kHz)^j
+#: (a Gaussian window of σ = 1 ms on a 1e4 rad step stays below these). Beyond them a value is
+#: garbage, not a profile a 1 kHz loop could follow; these are sanity bounds against corrupt
+#: messages, not a torque limit (that is ``plant.torque_limit``).
+REFERENCE_BOUNDS = (1.0e4, 1.0e7, 1.0e10, 1.0e13, 1.0e16, 1.0e4)
 
 
-def _skip_strings(buf: bytes, off: int) -> int:
-    """Offset after a sequence<string> starting at ``off`` (4-aligned count, then each string)."""
+class Rejected(Exception):
+    """An input message that failed validation.
+
+    Attributes
+    ----------
+    reason : str
+        One of :data:`REJECT_REASONS`.
+    stamp_ns : int or None
+        The message's stamp when it was decoded and valid (the message is bad otherwise), else None.
+    """
+
+    __slots__ = ("reason", "stamp_ns")
+
+    def __init__(self, reason: str, stamp_ns: int | None = None) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.stamp_ns = stamp_ns
+
+
+def _by_order(fmt: str) -> dict[int, Any]:
+    """``unpack_from`` of ``fmt`` for each encapsulation byte: 0 big endian, 1 little endian."""
+    return {0: struct.Struct(">" + fmt).unpack_from, 1: struct.Struct("<" + fmt).unpack_from}
+
+
+_HEADERS = _by_order("iII")  # header.stamp.sec, .nanosec, length of header.frame_id
+_U32S = _by_order("I")
+
+
+def _classify(value: float) -> str:
+    """The reason a value outside its bound is rejected."""
+    return "range" if value - value == 0.0 else "non_finite"
+
+
+def _names(buf: bytes, off: int, u32: Any, expected: tuple[bytes, ...]) -> int:
+    """Check a sequence<string> at ``off`` against ``expected`` (each with its NUL); offset after."""
     off = (off + 3) & ~3
-    (count,) = _U32(buf, off)
+    (count,) = u32(buf, off)
+    if count != len(expected):
+        raise Rejected("names")
     off += 4
-    for _ in range(count):
+    size = len(buf)
+    for name in expected:
         off = (off + 3) & ~3
-        (n,) = _U32(buf, off)
-        off += 4 + n
+        (n,) = u32(buf, off)
+        off += 4
+        end = off + n
+        if end > size:
+            raise Rejected("malformed")
+        if buf[off:end] != name:
+            raise Rejected("names")
+        off = end
     return off
 
 
-def _doubles(buf: bytes, off: int) -> tuple[int, int, int]:
-    """(count, offset of the first value, offset after) of a non-empty sequence<double> at ``off``.
-
-    An empty one is refused: its padding differs between writers (DESIGN §1), and every
-    sequence read here must hold a value anyway.
-    """
+def _doubles(buf: bytes, off: int, u32: Any, count: int) -> int:
+    """Offset of the first value of a sequence<double> of exactly ``count`` (> 0) values at ``off``."""
     off = (off + 3) & ~3
-    (count,) = _U32(buf, off)
-    if count == 0:
-        raise ValueError("empty sequence")
+    if u32(buf, off)[0] != count:
+        raise Rejected("length")
     off += 4
     if off % 8 != 4:  # doubles are 8-aligned relative to the data start at byte 4
         off += 4
     if off + 8 * count > len(buf):
-        raise ValueError("sequence longer than the message")
-    return count, off, off + 8 * count
+        raise Rejected("malformed")
+    return off
 
 
-def decode_first_position(buf: bytes) -> tuple[int, float]:
-    """Stamp (ns) and ``position[0]`` of a serialised sensor_msgs/JointState.
+def joint_state_decoder(names: Sequence[str], bounds: Sequence[float]) -> Any:
+    """A decoder of the stamp and positions of a serialised sensor_msgs/JointState, validated.
 
     Parameters
     ----------
-    buf : bytes
-        The message as delivered by a ``raw=True`` subscription.
+    names : sequence of str
+        The joint names the message must carry, in order.
+    bounds : sequence of float
+        Bound on |position[i]| for each name.
 
     Returns
     -------
-    tuple
-        (header.stamp in ns, position[0]).
-
-    Raises
-    ------
-    ValueError, struct.error, IndexError
-        Malformed message or no position.
+    callable
+        ``decode(buf) -> (stamp ns, positions tuple)``; raises :class:`Rejected` (REJECT_REASONS).
     """
-    if buf[1] != _CDR_LE:
-        msg = deserialize_message(buf, JointState)
-        return stamp_to_ns(msg.header.stamp), msg.position[0]
-    sec, nanosec, n = _HEADER(buf, 4)
-    off = _skip_strings(buf, 16 + n)  # name
-    _, first, _ = _doubles(buf, off)  # position
-    return sec * _NS_PER_S + nanosec, _F64(buf, first)[0]
+    expected = tuple(n.encode() + b"\0" for n in names)
+    count = len(expected)
+    span = 8 * count
+    limits = tuple(float(b) for b in bounds)
+    values_by_order = _by_order(f"{count}d")
+    headers, u32s = _HEADERS, _U32S
+    # The name sequence as the plant writes it (padding zeroed, CdrTemplate): one comparison; a
+    # writer leaving junk in the padding between the strings takes the name-by-name check.
+    packed = {}
+    for order, fmt in ((0, ">I"), (1, "<I")):
+        chunk = struct.pack(fmt, count)
+        for name in expected:
+            chunk += struct.pack(fmt, len(name)) + name
+            chunk += b"\0" * (-len(chunk) % 4)
+        packed[order] = chunk
+    packed_size = len(packed[1])
+
+    def decode(buf: bytes) -> tuple[int, tuple[float, ...]]:
+        try:
+            if buf[0] != 0 or buf[1] > 1:
+                raise Rejected("malformed")
+            order = buf[1]
+            u32 = u32s[order]
+            sec, nanosec, n = headers[order](buf, 4)
+            off = (19 + n) & ~3
+            size = len(buf)
+            if buf[off:off + packed_size] == packed[order]:
+                off += packed_size
+            else:
+                if u32(buf, off)[0] != count:
+                    raise Rejected("names")
+                off += 4
+                for name in expected:
+                    off = (off + 3) & ~3
+                    end = off + 4 + u32(buf, off)[0]
+                    if end > size:
+                        raise Rejected("malformed")
+                    if buf[off + 4:end] != name:
+                        raise Rejected("names")
+                    off = end
+                off = (off + 3) & ~3
+            if u32(buf, off)[0] != count:  # position: one per name
+                raise Rejected("length")
+            off += 8 if off & 7 == 4 else 4  # the count, and the doubles' alignment (8, relative to byte 4)
+            values = values_by_order[order](buf, off)
+            off += span
+            # velocity, effort: empty or one per name (after an empty one the padding differs
+            # between writers, so nothing after it is read)
+            c = u32(buf, off)[0]
+            if c:
+                if c != count:
+                    raise Rejected("length")
+                off += (8 if off & 7 == 4 else 4) + span
+                c = u32(buf, off)[0]
+                if c:
+                    if c != count:
+                        raise Rejected("length")
+                    if off + (8 if off & 7 == 4 else 4) + span > size:
+                        raise Rejected("malformed")
+        except (struct.error, IndexError):
+            raise Rejected("malformed") from None
+        if sec < 0 or nanosec >= _NS_PER_S:
+            raise Rejected("stamp")
+        stamp = sec * _NS_PER_S + nanosec
+        for value, limit in zip(values, limits):
+            if not -limit <= value <= limit:  # also false for NaN
+                raise Rejected(_classify(value), stamp)
+        return stamp, values
+
+    return decode
+
+
+_F64S = _by_order("d")
+_F64X3S = _by_order("3d")
 
 
 def decode_reference(buf: bytes) -> tuple[int, tuple[float, float, float, float, float]]:
@@ -156,34 +292,52 @@ def decode_reference(buf: bytes) -> tuple[int, tuple[float, float, float, float,
     -------
     tuple
         (header.stamp in ns, (positions[0], velocities[0], accelerations[0], effort[0], effort[1]))
-        of the first point.
+        of its point.
 
     Raises
     ------
-    ValueError, struct.error, IndexError
-        Malformed message, no point, or fewer values than the protocol's.
+    Rejected
+        Not the protocol's message (:data:`REJECT_REASONS`): joint ``driven_gear``, exactly one point
+        with one position, velocity and acceleration and three effort values, all within
+        :data:`REFERENCE_BOUNDS`.
     """
-    if buf[1] != _CDR_LE:
-        msg = deserialize_message(buf, JointTrajectory)
-        point = msg.points[0]
-        return stamp_to_ns(msg.header.stamp), (point.positions[0], point.velocities[0],
-                                                point.accelerations[0], point.effort[0], point.effort[1])
-    sec, nanosec, n = _HEADER(buf, 4)
-    off = _skip_strings(buf, 16 + n)  # joint_names
-    off = (off + 3) & ~3
-    if _U32(buf, off)[0] == 0:
-        raise ValueError("no trajectory point")
-    _, p, off = _doubles(buf, off + 4)  # points[0].positions
-    _, v, off = _doubles(buf, off)  # velocities
-    _, a, off = _doubles(buf, off)  # accelerations
-    count, e, _ = _doubles(buf, off)  # effort: third and fourth derivatives, then r
-    if count < 2:
-        raise ValueError("effort holds fewer than 2 values")
-    return sec * _NS_PER_S + nanosec, (_F64(buf, p)[0], _F64(buf, v)[0], _F64(buf, a)[0],
-                                        _F64(buf, e)[0], _F64(buf, e + 8)[0])
+    try:
+        if buf[0] != 0 or buf[1] > 1:
+            raise Rejected("malformed")
+        order = buf[1]
+        u32, f64 = _U32S[order], _F64S[order]
+        sec, nanosec, n = _HEADERS[order](buf, 4)
+        off = _names(buf, 16 + n, u32, _REFERENCE_NAMES)
+        off = (off + 3) & ~3
+        if u32(buf, off)[0] != 1:
+            raise Rejected("length")
+        p = _doubles(buf, off + 4, u32, 1)  # points[0].positions
+        v = _doubles(buf, p + 8, u32, 1)  # velocities
+        a = _doubles(buf, v + 8, u32, 1)  # accelerations
+        e = _doubles(buf, a + 8, u32, 3)  # effort: third and fourth derivatives, then r
+        if e + 24 + 8 > len(buf):  # time_from_start (int32 + uint32) closes the point
+            raise Rejected("malformed")
+        x0, x1, x2 = f64(buf, p)[0], f64(buf, v)[0], f64(buf, a)[0]
+        x3, x4, r = _F64X3S[order](buf, e)
+    except (struct.error, IndexError):
+        raise Rejected("malformed") from None
+    if sec < 0 or nanosec >= _NS_PER_S:
+        raise Rejected("stamp")
+    stamp = sec * _NS_PER_S + nanosec
+    b0, b1, b2, b3, b4, b5 = REFERENCE_BOUNDS
+    if not (-b0 <= x0 <= b0 and -b1 <= x1 <= b1 and -b2 <= x2 <= b2 and -b3 <= x3 <= b3 and -b4 <= x4 <= b4
+            and -b5 <= r <= b5):
+        bad = next(x for x, b in zip((x0, x1, x2, x3, x4, r), REFERENCE_BOUNDS) if not -b <= x <= b)
+        raise Rejected(_classify(bad), stamp)
+    return stamp, (x0, x1, x2, x3, x4)
 
 
-_DECODE_ERRORS = (ValueError, struct.error, IndexError)
+_REFERENCE_NAMES = (b"driven_gear\0",)
+#: The controller's sensor inputs, as the plant publishes them (README, Topics).
+decode_hall = joint_state_decoder(("drive_gear",), (HALL_BOUND,))
+decode_push_rod = joint_state_decoder(("push_rod", "pwm_duty"), (PUSH_ROD_BOUND, DUTY_BOUND))
+#: The inputs, in the order of the diagnostics keys rejected_<input>_<reason>.
+INPUTS = ("hall", "push_rod", "reference")
 
 
 def _contiguous_doubles(template: CdrTemplate) -> Any:
@@ -280,8 +434,15 @@ class ControllerNode(Node):
         self._rod_value = NAN
         self._rod_repeats = 0
         self._ref_ns = _NEVER
-        self._ref_xd: tuple[float, float, float, float, float] = (NAN,) * 5
+        self._ref_xd: tuple[float, float, float, float, float] = _NO_REFERENCE
+        self._ref_what = "non-finite"  # why a non-finite x_d is a fault (lockstep: or 'rejected: ...')
         self._ref_repeats = 0
+        # Lockstep: stamp of the latest rejected sample of a sensor that was newer than its latest
+        # accepted one (that sample was published and is unusable: not waited for).
+        self._hall_bad_ns = _NEVER
+        self._rod_bad_ns = _NEVER
+        # Lockstep: a stamp more than this past the last answered sample is implausible (ns).
+        self._ahead_ns = self._timeout_ns + 2 * int(round(self._dt * _NS_PER_S))
         self._base_ns = _NEVER  # first stamp seen: the "age" origin of an input never received
         self._answered_ns = _NEVER
         self._complete_seen = False  # lockstep: a cycle with every sensor current has happened
@@ -305,7 +466,12 @@ class ControllerNode(Node):
         self._zero_torque_cycles = 0
         self._missing_samples = 0
         self._republished = 0
-        self._ignored = 0
+        # Rejected input messages by input and reason (the /diagnostics keys), their total, the
+        # total at the last periodic report (WARN while it grew since) and the latest one.
+        self._rejected = {f"rejected_{i}_{r}": 0 for i in INPUTS for r in REJECT_REASONS}
+        self._rejected_total = 0
+        self._rejected_mark = 0
+        self._last_rejected = "-"
         self._observer_resets = 0
         self._law_resets = 0
         self._last_stale = "-"  # input and age of the latest entry into the zero-torque state
@@ -346,19 +512,61 @@ class ControllerNode(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(params["diagnostics_period"], self._publish_diagnostics, clock=self._steady)
         self._clock = self.get_clock()
+        self._now_ns = node_clock_reader(self)  # realtime: the future bound on input stamps
         if self._mode == "realtime":
             self.create_timer(self._dt, self._on_tick)
         self.get_logger().info(
             f"{self._mode} {self._controller_type} controller at {self._rate:g} Hz, "
             f"sensor_timeout {self._timeout_s * 1e3:g} ms")
 
+    # ================================================================== rejected messages
+    def _reject(self, source: str, reason: str) -> None:
+        """Count one rejected message of ``source`` (an input of :data:`INPUTS`); it is not used.
+
+        The first rejection since the last periodic report publishes /diagnostics at once (level
+        WARN, unless a fault makes it ERROR) and logs one line (throttled); the others only count.
+        """
+        key = f"rejected_{source}_{reason}"
+        self._rejected[key] += 1
+        self._rejected_total += 1
+        self._last_rejected = f"{source}: {reason}"
+        if self._rejected_total == self._rejected_mark + 1:
+            self.get_logger().warning(f"rejected a {source} message ({reason}): not used",
+                                      throttle_duration_sec=1.0)
+            if not self._fault_active:
+                self._publish_diagnostics(mark=False)
+
+    def _lockstep_bad_sample(self, source: str, exc: Rejected, latest: int, marked: int) -> int | None:
+        """Count a rejected lockstep sensor or reference message; the stamp it stands for, if any.
+
+        A message rejected for its values (non_finite, range: the decoder then gives its valid
+        stamp) that is newer than the input's latest accepted (and latest rejected) sample and not
+        implausibly far ahead tells that the plant published its sample of that stamp and that it
+        is unusable: the controller need not wait for it (see :meth:`_lockstep_try`). Otherwise
+        None: a message of the wrong shape (names, length) or undecodable tells nothing.
+        """
+        self._reject(source, exc.reason)
+        ns = exc.stamp_ns
+        if ns is None or ns <= latest or ns <= marked:
+            return None
+        answered = self._answered_ns
+        if answered != _NEVER and ns > answered + self._ahead_ns:
+            return None
+        return ns
+
     # ================================================================== lockstep
+    # A stamp older than the input's latest accepted sample, or more than sensor_timeout + 2 periods
+    # past the last answered sample (the plant publishes S + 1 only once it has the command of S),
+    # is rejected as 'stamp': a single far-future stamp would otherwise hold every later sample back.
     def _on_hall_lockstep(self, raw: bytes) -> None:
         rx = time.perf_counter()
         try:
-            ns, value = decode_first_position(raw)
-        except _DECODE_ERRORS:
-            self._ignored += 1
+            ns, (value,) = decode_hall(raw)
+        except Rejected as exc:
+            bad = self._lockstep_bad_sample("hall", exc, self._hall_ns, self._hall_bad_ns)
+            if bad is not None:
+                self._hall_bad_ns = bad
+                self._lockstep_try(rx)
             return
         if ns == self._hall_ns:
             # The plant's resend of a sample already held (its values are cached: same values).
@@ -368,6 +576,9 @@ class ControllerNode(Node):
                 return
             self._hall_repeats += 1
         elif ns > self._hall_ns:
+            if self._answered_ns != _NEVER and ns > self._answered_ns + self._ahead_ns:
+                self._reject("hall", "stamp")
+                return
             self._hall_value = value
             self._hall_prev_ns = self._hall_ns
             self._hall_ns = ns
@@ -375,22 +586,28 @@ class ControllerNode(Node):
             if self._base_ns == _NEVER:
                 self._base_ns = ns
         else:
-            self._ignored += 1  # an old sample delivered late
+            self._reject("hall", "stamp")  # older than the latest accepted
             return
         self._lockstep_try(rx)
 
     def _on_rod_lockstep(self, raw: bytes) -> None:
         rx = time.perf_counter()
         try:
-            ns, value = decode_first_position(raw)
-        except _DECODE_ERRORS:
-            self._ignored += 1
+            ns, (value, _duty) = decode_push_rod(raw)
+        except Rejected as exc:
+            bad = self._lockstep_bad_sample("push_rod", exc, self._rod_ns, self._rod_bad_ns)
+            if bad is not None:
+                self._rod_bad_ns = bad
+                self._lockstep_try(rx)
             return
         if ns == self._rod_ns:
             if ns == self._answered_ns:
                 return  # the Hall resend of the same sample republishes the command
             self._rod_repeats += 1
         elif ns > self._rod_ns:
+            if self._answered_ns != _NEVER and ns > self._answered_ns + self._ahead_ns:
+                self._reject("push_rod", "stamp")
+                return
             self._rod_value = value
             self._rod_prev_ns = self._rod_ns
             self._rod_ns = ns
@@ -398,17 +615,23 @@ class ControllerNode(Node):
             if self._base_ns == _NEVER:
                 self._base_ns = ns
         else:
-            self._ignored += 1
+            self._reject("push_rod", "stamp")
             return
         self._lockstep_try(rx)
 
     def _on_ref_lockstep(self, raw: bytes) -> None:
         rx = time.perf_counter()
+        what = "non-finite"
         try:
             ns, xd = decode_reference(raw)
-        except _DECODE_ERRORS:
-            self._ignored += 1
-            return
+        except Rejected as exc:
+            # A rejected reference of a new sample S still defines S: it is answered at once with
+            # zero torque (a 'reference' fault, ERROR) instead of holding the plant, which would
+            # resend S for ever.
+            ns = self._lockstep_bad_sample("reference", exc, self._ref_ns - 1, _NEVER)
+            if ns is None:
+                return
+            xd, what = _NO_REFERENCE, f"rejected: {exc.reason}"
         if ns == self._ref_ns:
             if ns == self._answered_ns:
                 if self._hall_ns != ns:
@@ -416,13 +639,17 @@ class ControllerNode(Node):
                 return
             self._ref_repeats += 1
         elif ns > self._ref_ns:
+            if self._answered_ns != _NEVER and ns > self._answered_ns + self._ahead_ns:
+                self._reject("reference", "stamp")
+                return
             self._ref_xd = xd
+            self._ref_what = what
             self._ref_ns = ns
             self._ref_repeats = 0
             if self._base_ns == _NEVER:
                 self._base_ns = ns
         else:
-            self._ignored += 1
+            self._reject("reference", "stamp")
             return
         self._lockstep_try(rx)
 
@@ -439,6 +666,12 @@ class ControllerNode(Node):
           even if it is there: at the end of a dropout it may arrive before or after the
           reference of S, and using it would make the run depend on that race. From S + 1 on it
           is judged by a = 1 period again and counts as fresh.
+
+        A sensor whose sample of S was rejected (its stamp readable, its content not) is not waited
+        for: S is computed without it as for a missing one while a ≤ sensor_timeout (the age runs
+        from its latest accepted sample), with zero torque once stale. So a sensor sending only bad
+        messages zeroes the torque from the first sample more than sensor_timeout after its last
+        good one, exactly as a dropout does, and is used again from its next good sample on.
 
         Parameters
         ----------
@@ -468,7 +701,7 @@ class ControllerNode(Node):
             faults.append(("hall", age * 1e-9, "stale"))
             hall_wait = False
         else:
-            hall_wait = not hall_ok
+            hall_wait = not hall_ok and self._hall_bad_ns != s  # a rejected sample of S is not waited for
         rod_ok = r == s
         before = self._rod_prev_ns if rod_ok else r
         age = s - (before if before != _NEVER else self._base_ns)
@@ -477,7 +710,7 @@ class ControllerNode(Node):
             faults.append(("push_rod", age * 1e-9, "stale"))
             rod_wait = False
         else:
-            rod_wait = not rod_ok
+            rod_wait = not rod_ok and self._rod_bad_ns != s
         if hall_wait or rod_wait:
             # Resends of S seen twice: every message of the first resend has had a whole resend
             # period to arrive, so the sensor's sample of S was not published.
@@ -516,41 +749,44 @@ class ControllerNode(Node):
         return True
 
     # ================================================================== realtime
+    # A stamp older than the input's latest accepted sample, or ahead of this node's clock by more
+    # than sensor_timeout, is rejected as 'stamp': a future stamp would otherwise pass the staleness
+    # test for as long as it lies ahead, with its value frozen (and hold every later sample back).
     def _on_hall_realtime(self, raw: bytes) -> None:
         try:
-            ns, value = decode_first_position(raw)
-        except _DECODE_ERRORS:
-            self._ignored += 1
+            ns, (value,) = decode_hall(raw)
+        except Rejected as exc:
+            self._reject("hall", exc.reason)
             return
-        if ns >= self._hall_ns:
-            self._hall_value = value
-            self._hall_ns = ns
-        else:
-            self._ignored += 1
+        if ns < self._hall_ns or ns > self._now_ns() + self._timeout_ns:
+            self._reject("hall", "stamp")
+            return
+        self._hall_value = value
+        self._hall_ns = ns
 
     def _on_rod_realtime(self, raw: bytes) -> None:
         try:
-            ns, value = decode_first_position(raw)
-        except _DECODE_ERRORS:
-            self._ignored += 1
+            ns, (value, _duty) = decode_push_rod(raw)
+        except Rejected as exc:
+            self._reject("push_rod", exc.reason)
             return
-        if ns >= self._rod_ns:
-            self._rod_value = value
-            self._rod_ns = ns
-        else:
-            self._ignored += 1
+        if ns < self._rod_ns or ns > self._now_ns() + self._timeout_ns:
+            self._reject("push_rod", "stamp")
+            return
+        self._rod_value = value
+        self._rod_ns = ns
 
     def _on_ref_realtime(self, raw: bytes) -> None:
         try:
             ns, xd = decode_reference(raw)
-        except _DECODE_ERRORS:
-            self._ignored += 1
+        except Rejected as exc:
+            self._reject("reference", exc.reason)
             return
-        if ns >= self._ref_ns:
-            self._ref_xd = xd
-            self._ref_ns = ns
-        else:
-            self._ignored += 1
+        if ns < self._ref_ns or ns > self._now_ns() + self._timeout_ns:
+            self._reject("reference", "stamp")
+            return
+        self._ref_xd = xd
+        self._ref_ns = ns
 
     def _on_tick(self) -> None:
         """One realtime control cycle on the latest samples."""
@@ -609,7 +845,7 @@ class ControllerNode(Node):
             faults.append(("push_rod", NAN, "non-finite"))
         if (xd[0] - xd[0]) + (xd[1] - xd[1]) + (xd[2] - xd[2]) + (xd[3] - xd[3]) + (xd[4] - xd[4]) != 0.0 \
                 and not any(f[0] == "reference" for f in faults):
-            faults.append(("reference", NAN, "non-finite"))
+            faults.append(("reference", NAN, self._ref_what))
 
         start = time.perf_counter()
         # Cycle interval: tick to tick (realtime), compute start to compute start (lockstep, where
@@ -716,7 +952,10 @@ class ControllerNode(Node):
         if what == "stale":
             if math.isnan(age):
                 return f"{name} (no sample yet)"
-            return f"{name} (age {age * 1e3:.3g} ms > {self._timeout_s * 1e3:.3g} ms)"
+            text = f"{name} (age {age * 1e3:.3g} ms > {self._timeout_s * 1e3:.3g} ms"
+            if self._last_rejected.startswith(f"{name}: "):  # stale because its messages are rejected
+                text += f"; last message rejected: {self._last_rejected[len(name) + 2:]}"
+            return text + ")"
         return f"{name} ({what})"
 
     def _fault_changed(self) -> None:
@@ -739,6 +978,11 @@ class ControllerNode(Node):
             if self._waiting_first:
                 return "WARN", f"waiting for {text}; commanding 0 N·m"
             return "ERROR", f"{text}; commanding 0 N·m"
+        rejected = self._rejected_total - self._rejected_mark
+        if rejected:
+            doing = "waiting for the first sample" if self._cycles == 0 else f"controlling ({self._cycles} cycles)"
+            return "WARN", (f"{rejected} input messages rejected since the last report "
+                            f"(last {self._last_rejected}); {doing}")
         if self._cycles == 0:
             return "OK", "waiting for the first sample"
         return "OK", f"controlling ({self._cycles} cycles)"
@@ -776,9 +1020,10 @@ class ControllerNode(Node):
             "stale_events": self._stale_events, "zero_torque_cycles": self._zero_torque_cycles,
             "last_stale_sensor": self._last_stale,
             "missing_samples": self._missing_samples, "republished_commands": self._republished,
-            "ignored_messages": self._ignored, "observer_resets": self._observer_resets,
-            "law_resets": self._law_resets,
+            "observer_resets": self._observer_resets, "law_resets": self._law_resets,
+            "rejected_messages": self._rejected_total, "last_rejected": self._last_rejected,
         })
+        values.update(self._rejected)
         return values
 
     def _publish_diagnostics(self, mark: bool = True) -> None:
@@ -792,6 +1037,7 @@ class ControllerNode(Node):
         if mark:
             self._diag_cycles_mark = self._cycles
             self._diag_perf_mark = now
+            self._rejected_mark = self._rejected_total
         array = DiagnosticArray()
         array.header.stamp = self._clock.now().to_msg()
         array.status = [diagnostic_status(_STATUS_NAME, level, message, values)]
@@ -812,7 +1058,8 @@ class ControllerNode(Node):
             f"{f['latency_ms_median']:.3f}/{f['latency_ms_p99']:.3f}/{f['latency_ms_max']:.3f}; "
             f"stale_events {f['stale_events']}, zero_torque_cycles {f['zero_torque_cycles']}, "
             f"last stale {f['last_stale_sensor']}; missing {f['missing_samples']}, republished "
-            f"{f['republished_commands']}, ignored {f['ignored_messages']}, resets observer/law "
+            f"{f['republished_commands']}, rejected {f['rejected_messages']} (last {f['last_rejected']}), "
+            f"resets observer/law "
             f"{f['observer_resets']}/{f['law_resets']}")
 
 

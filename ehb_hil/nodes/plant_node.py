@@ -19,9 +19,22 @@ Realtime (``clock_mode = realtime``)
     the truth stamped now. The torque held next is the latest command if it is younger than
     ``command_timeout``, else 0.
 
-Fault: no push-rod message is published while run time ∈ [fault.push_rod_dropout_start,
-fault.push_rod_dropout_end) (start ≥ 0 enables it, end < 0 never ends); the sensor still measures,
-so its noise sequence is the same as without the fault. Both parameters are settable at run time.
+Faults (:mod:`ehb_hil.core.faults`): each kind is active while run time ∈ [fault.<kind>_start,
+fault.<kind>_end) (start ≥ 0 enables it, end < 0 never ends it); the sensors and the plant go through
+the same :class:`~ehb_hil.core.faults.FaultInjector` as the offline runner's. During a dropout the
+sensor still measures (its noise sequence is the same as without the fault) but no message is
+published. A lost command (command_loss) answers its sample with 0 N·m in lockstep (the sample is
+stepped, so the run stays deterministic) and is ignored in realtime (the command timeout then applies
+0 N·m). Every fault parameter is settable at run time and takes effect from the next sample. The state
+of every configured kind is published on ``/ehb/faults`` (DiagnosticArray, one status
+``ehb_hil/fault/<kind>`` each, WARN while active) at start-up, at each activation and deactivation
+(stamped with the sample time of the change) and at each change of a fault parameter.
+
+Malformed commands never raise: undecodable bytes, joint names other than ``[motor]``, effort not of
+length 1 (position, velocity longer than 1), |u| > 1e6 N·m and stamps that are not the current sample's
+(lockstep; older than the latest accepted in realtime) are rejected and counted by reason
+(``commands_rejected_<reason>`` on /diagnostics). A correctly stamped lockstep command with a huge or
+non-finite torque still answers its sample, with 0 N·m.
 
 Hot path: the per-sample messages are serialised once by rclpy (:class:`CdrTemplate`) and only their
 stamp and values are patched and published as bytes, and the command is read from its wire bytes
@@ -38,27 +51,41 @@ from array import array
 from typing import Any, Callable, Sequence
 
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
-from ehb_hil.core.build import build_hall, build_plant, build_push_rod
+from ehb_hil.core.build import build_faults, build_hall, build_plant, build_push_rod
+from ehb_hil.core.faults import FAULT_KINDS
+from ehb_hil.core.faults import FAULT_PARAMETERS as _CORE_FAULT_PARAMETERS
 from ehb_hil.core.params import ParamError, check_consistency
 from ehb_hil.nodes.common import (
     NAN, RIG_QOS, TOPIC_CLOCK, TOPIC_COMMAND, TOPIC_DIAGNOSTICS, TOPIC_HALL, TOPIC_PUSH_ROD, TOPIC_TRUTH,
     RawPublisher, StartupError, declare_schema_parameters, diagnostic_status, joint_state, ns_from_seconds, run_node,
     stamp_from_ns,
 )
+from ehb_hil.topics import TOPIC_FAULTS
 
-__all__ = ["PlantNode", "main", "FAULT_PARAMETERS", "CdrTemplate", "command_from_cdr", "node_clock_reader"]
+__all__ = ["PlantNode", "main", "FAULT_PARAMETERS", "CdrTemplate", "command_from_cdr", "parse_command",
+           "CommandRejected", "REJECT_REASONS", "MAX_COMMAND_TORQUE", "fault_status_name", "node_clock_reader"]
 
 NODE_NAME = "plant"
 STATUS_NAME = "ehb_hil/plant"
-#: Parameters that may change while the node runs (fault injection).
-FAULT_PARAMETERS = ("fault.push_rod_dropout_start", "fault.push_rod_dropout_end")
+#: Parameters that may change while the node runs (fault injection): every fault window and value.
+FAULT_PARAMETERS: tuple[str, ...] = _CORE_FAULT_PARAMETERS
+#: A command torque beyond this (N·m) is rejected as malformed (the rig's peaks are ~3,000 N·m).
+MAX_COMMAND_TORQUE = 1.0e6
+#: Why a command was rejected (``commands_rejected_<reason>`` on /diagnostics).
+REJECT_REASONS: tuple[str, ...] = ("decode", "joint_name", "length", "huge", "stamp_old", "stamp_mismatch")
+_FAULT_STATUS_PREFIX = "ehb_hil/fault/"
+
+
+def fault_status_name(kind: str) -> str:
+    """The DiagnosticStatus name of a fault kind on /ehb/faults: ``ehb_hil/fault/<kind>``."""
+    return _FAULT_STATUS_PREFIX + kind
 
 _NS_PER_S = 1_000_000_000
 _DIAGNOSTICS_PERIOD = 1.0  # s of wall time
@@ -273,6 +300,99 @@ def command_from_cdr(data: bytes) -> tuple[int, int, float]:
     return sec, nanosec, _F64[order].unpack_from(data, 4 + pos)[0]
 
 
+class CommandRejected(ValueError):
+    """A command that is not a well-formed motor torque; ``reason`` is one of :data:`REJECT_REASONS`.
+
+    ``stamp`` is its (sec, nanosec) when the message itself was well formed (reason ``huge``), else None.
+    """
+
+    def __init__(self, reason: str, stamp: tuple[int, int] | None = None) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.stamp = stamp
+
+
+_MOTOR_NAME = b"motor\x00"
+
+
+def parse_command(data: bytes) -> tuple[int, int, float]:
+    """(stamp sec, nanosec, effort[0]) of a command on /ehb/command, checked strictly; never another error.
+
+    The command must be a sensor_msgs/JointState with names exactly ``["motor"]``, one effort, at
+    most one position and one velocity (the controller sends NaN there), and |effort| ≤
+    :data:`MAX_COMMAND_TORQUE` unless it is non-finite (the caller replaces that by 0 N·m).
+
+    Raises
+    ------
+    CommandRejected
+        ``decode`` (truncated, garbage, not classic CDR of a JointState: other encapsulations are
+        refused), ``joint_name``, ``length``
+        or ``huge``.
+    """
+    try:
+        # Only classic CDR (what rmw_fastrtps sends): rclpy's deserialisation of garbage can allocate
+        # a sequence of 2^32 elements, i.e. never return.
+        order = _cdr_endianness(data)
+        sec, nanosec, names, counts, u = _walk_command(bytes(data), order)
+    except CommandRejected:
+        raise
+    except Exception:  # struct.error, ValueError: whatever garbage provokes
+        raise CommandRejected("decode") from None
+    if names != [_MOTOR_NAME]:
+        raise CommandRejected("joint_name")
+    if counts[2] != 1 or counts[0] > 1 or counts[1] > 1:
+        raise CommandRejected("length")
+    if (u > MAX_COMMAND_TORQUE or u < -MAX_COMMAND_TORQUE) and u - u == 0.0:
+        raise CommandRejected("huge", (sec, nanosec))
+    return sec, nanosec, u
+
+
+def _walk_command(data: bytes, order: str) -> tuple[int, int, list[bytes], tuple[int, int, int], float]:
+    """The classic-CDR walk of :func:`parse_command`: bounds-checked, names read, array lengths counted."""
+    u32 = _U32[order].unpack_from
+    size = len(data) - 4                       # body length (after the encapsulation header)
+    sec, nanosec = _STAMP[order].unpack_from(data, 4)
+    length = u32(data, 12)[0]                  # header.frame_id, length incl. NUL
+    pos = 12 + length
+    if length < 1 or pos > size:
+        raise CommandRejected("decode")
+    pos = (pos + 3) & ~3
+    count = u32(data, 4 + pos)[0]
+    pos += 4
+    if count > (size - pos) // 8 + 1:          # each name takes at least 8 bytes (length, NUL, padding)
+        raise CommandRejected("decode")
+    names = []
+    for _ in range(count):
+        pos = (pos + 3) & ~3
+        length = u32(data, 4 + pos)[0]
+        start = 4 + pos + 4
+        pos += 4 + length
+        if length < 1 or pos > size:
+            raise CommandRejected("decode")
+        names.append(data[start:start + length])
+    counts = []
+    for _ in range(2):                         # position, velocity
+        pos = (pos + 3) & ~3
+        count = u32(data, 4 + pos)[0]
+        pos += 4
+        if count:
+            pos = ((pos + 7) & ~7) + 8 * count
+        if pos > size:
+            raise CommandRejected("decode")
+        counts.append(count)
+    pos = (pos + 3) & ~3
+    count = u32(data, 4 + pos)[0]
+    pos += 4
+    counts.append(count)
+    u = NAN
+    if count:
+        pos = (pos + 7) & ~7
+        if pos + 8 * count > size:
+            raise CommandRejected("decode")
+        u = _F64[order].unpack_from(data, 4 + pos)[0]
+    return sec, nanosec, names, (counts[0], counts[1], counts[2]), u
+
+
 def node_clock_reader(node: Node) -> Callable[[], int]:
     """A function returning the node clock's time in integer ns, for the realtime hot paths.
 
@@ -322,8 +442,10 @@ class PlantNode(Node):
             self._plant = build_plant(p)
             self._hall = build_hall(p)
             self._push_rod = build_push_rod(p)
+            self._faults = build_faults(p, self._plant, self._hall, self._push_rod)
         except (ParamError, ValueError) as exc:
             raise StartupError(str(exc)) from None
+        self._schedule = self._faults.schedule
 
         self._mode: str = p["clock_mode"]
         self._rate: float = p["sample_rate"]
@@ -333,20 +455,21 @@ class PlantNode(Node):
         # 0.3 s at 1 kHz is 300 steps whatever the float rounding of 0.3·1000.
         self._k_stop: int | None = (math.ceil(self._run_duration * self._rate - 1e-9)
                                     if self._run_duration > 0.0 else None)
-        self._dropout_start: float = p["fault.push_rod_dropout_start"]
-        self._dropout_end: float = p["fault.push_rod_dropout_end"]
-        limit = self._plant.torque_limit
-        self._torque_limit: float = math.inf if limit is None else limit
+        # Whether the current sample's Hall / push-rod message is suppressed (a dropout).
+        self._hall_dropped = self._rod_dropped = False
+        self._faults_started = False  # the start-up /ehb/faults message is out
 
         # Counters (all shown on /diagnostics).
         self._k = 0                      # current sample (lockstep) / ticks done (realtime)
         self._applied = 0                # commands applied (lockstep) / received (realtime)
-        self._rejected = 0               # lockstep: commands whose stamp is not the current sample's
+        self._rejected = 0               # commands rejected, all reasons
+        self._rejected_by = dict.fromkeys(REJECT_REASONS, 0)
         self._nonfinite = 0              # non-finite torques replaced by 0
         self._resends = 0                # lockstep: samples published again
         self._timeout_ticks = 0          # realtime: ticks holding 0 because the command was stale
         self._timeout_episodes = 0
         self._dropped = 0                # push-rod messages not published (fault)
+        self._hall_dropped_count = 0     # Hall messages not published (fault)
         self._state = _WAITING
         self._wall_start: float | None = None   # time.monotonic() of the first sample
         self._wall_end: float | None = None     # ... of completion (or divergence)
@@ -365,6 +488,11 @@ class PlantNode(Node):
         self._push_rod_pub = RawPublisher(self.create_publisher(JointState, TOPIC_PUSH_ROD, RIG_QOS))
         self._truth_pub = RawPublisher(self.create_publisher(JointState, TOPIC_TRUTH, RIG_QOS))
         self._diag_pub = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, RIG_QOS)
+        self._faults_pub = self.create_publisher(DiagnosticArray, TOPIC_FAULTS, RIG_QOS)
+        self._faults.at_time(0.0)  # the torque limit of t = 0 before any step
+        for kind in self._schedule.empty_windows():
+            self.get_logger().warning(f"fault {kind}: its window [{self._schedule.window(kind)[0]:g}, "
+                                      f"{self._schedule.window(kind)[1]:g}) s holds no sample")
 
         # Wall-clock housekeeping runs on the steady clock: it works with or without use_sim_time
         # and is immune to system clock jumps.
@@ -379,6 +507,7 @@ class PlantNode(Node):
         if self._mode == "lockstep":
             self._resend_period: float = p["lockstep_resend_period"]
             self._wait_for_recorder: bool = p["wait_for_recorder"]
+            self._clock_observers: int = p["clock_observers"]
             self._clock_pub = RawPublisher(self.create_publisher(ClockMsg, TOPIC_CLOCK, RIG_QOS))
             # raw: the wire bytes, read by command_from_cdr (no Python message per sample).
             self._command_sub = self.create_subscription(JointState, TOPIC_COMMAND, self._on_command_lockstep,
@@ -400,6 +529,7 @@ class PlantNode(Node):
             self._u_held = 0.0                   # torque held from the previous tick to this one
             self._command_u = 0.0                # latest command (non-finite already replaced by 0)
             self._command_ns: int | None = None  # node-clock time of its receipt
+            self._command_stamp = (-(2**31), 0)  # header stamp of the latest accepted command
             self._timed_out = False
             self._prev_tick_ns: int | None = None
             self._command_sub = self.create_subscription(JointState, TOPIC_COMMAND, self._on_command_realtime,
@@ -430,24 +560,66 @@ class PlantNode(Node):
             template.set_stamp(sec, nanosec)
 
     def _dropout(self, t: float) -> bool:
-        """Whether push-rod messages are suppressed at run time t (s)."""
-        start = self._dropout_start
-        if start < 0.0 or t < start:
-            return False
-        end = self._dropout_end
-        return end < 0.0 or t < end
+        """Whether push-rod messages are suppressed at run time t (s) by the current schedule."""
+        return self._schedule.active("push_rod_dropout", t)
 
     def _on_parameter_change(self, name: str, value: Any) -> None:
-        if name == "fault.push_rod_dropout_start":
-            self._dropout_start = value
-        elif name == "fault.push_rod_dropout_end":
-            self._dropout_end = value
-        self.get_logger().info(f"{name} = {value:g} s")
+        kinds = self._schedule.set(name, value)
+        self.get_logger().info(f"{name} = {value:g}")
+        if not kinds:
+            return
+        # From the next sample on (the current one is measured and published already).
+        self._faults.parameter_changed()
+        for kind in kinds:
+            if kind in self._schedule.empty_windows():
+                self.get_logger().warning(f"fault {kind}: its window holds no sample")
+        self._publish_faults(kinds)
 
     def _clip(self, u: float) -> float:
         """The torque the plant really holds (its optional limit applied)."""
-        limit = self._torque_limit
+        limit = self._plant.torque_limit
+        if limit is None:
+            return u
         return limit if u > limit else (-limit if u < -limit else u)
+
+    def _fault_time(self, t: float) -> None:
+        """Set the faults' run time (s) and publish /ehb/faults if a kind switched (or at start-up)."""
+        changed = self._faults.at_time(t)
+        if not self._faults_started:
+            self._faults_started = True
+            self._publish_faults(())
+        elif changed:
+            self._publish_faults(changed)
+        faults = self._faults
+        self._hall_dropped = faults.active("hall_dropout")
+        self._rod_dropped = faults.active("push_rod_dropout")
+
+    def _publish_faults(self, kinds: Sequence[str]) -> None:
+        """/ehb/faults: the status of every configured kind and of ``kinds`` (when there is any)."""
+        schedule, t = self._schedule, self._faults.t
+        shown = [kind for kind in FAULT_KINDS if schedule.configured(kind) or kind in kinds]
+        if not shown:
+            return
+        array = DiagnosticArray()
+        array.header.stamp = (stamp_from_ns(ns_from_seconds(t)) if self._mode == "lockstep"
+                              else self.get_clock().now().to_msg())
+        for kind in shown:
+            active = self._faults.active(kind)
+            status = DiagnosticStatus()
+            status.level = DiagnosticStatus.WARN if active else DiagnosticStatus.OK
+            status.name = fault_status_name(kind)
+            status.message = "active" if active else "inactive"
+            status.hardware_id = "ehb_hil"
+            values = schedule.status(kind, t)
+            values["active"] = "true" if active else "false"  # the state applied, not the schedule's
+            status.values = [KeyValue(key=key, value=value) for key, value in values.items()]
+            array.status.append(status)
+        self._faults_pub.publish(array)
+
+    def _reject(self, reason: str) -> None:
+        self._rejected += 1
+        self._rejected_by[reason] += 1
+        self._update_level()
 
     def _measure(self, t: float) -> bool:
         """Sample both sensors into the cached messages at run time t; False if the state diverged."""
@@ -459,9 +631,10 @@ class PlantNode(Node):
             return False
         self._x = x
         hall = self._hall_cdr
-        hall.pack_double(hall.buffer, hall.slot_offsets[0], self._hall.measure(x3))
+        faults = self._faults
+        hall.pack_double(hall.buffer, hall.slot_offsets[0], faults.measure_hall(x3))
         self._hall_bytes = hall.payload()
-        reading = self._push_rod.measure(t, x1)
+        reading = faults.measure_push_rod(t, x1)
         push_rod = self._push_rod_cdr
         buffer, offsets, pack = push_rod.buffer, push_rod.slot_offsets, push_rod.pack_double
         pack(buffer, offsets[0], reading.displacement)
@@ -539,10 +712,13 @@ class PlantNode(Node):
             # controller would have to give up on a sensor that is merely still being discovered.
             # With a recorder, each sample topic needs one subscriber more (truth: the recorder).
             extra = 1 if self._wait_for_recorder else 0
+            # A recorder must also hear the start-up /ehb/faults message of a configured fault.
+            faults = extra if self._schedule.configured_kinds else 0
             if (self._command_sub.get_publisher_count() > 0 and self._hall_pub.get_subscription_count() > extra
                     and self._push_rod_pub.get_subscription_count() > extra
-                    and self._clock_pub.get_subscription_count() > extra
-                    and self._truth_pub.get_subscription_count() >= extra):
+                    and self._clock_pub.get_subscription_count() > extra + self._clock_observers
+                    and self._truth_pub.get_subscription_count() >= extra
+                    and self._faults_pub.get_subscription_count() >= faults):
                 self.get_logger().info("graph up: lockstep started")
                 self._start_lockstep()
             return
@@ -577,6 +753,7 @@ class PlantNode(Node):
         ns = ns_from_seconds(t)
         self._sec, self._nanosec = divmod(ns, _NS_PER_S)
         self._stamp_all(ns)
+        self._fault_time(t)
         if not self._measure(t):  # diverged (reported): no sample k, but the truth of k − 1
             if truth is not None:
                 self._truth_pub.publish(truth)
@@ -584,8 +761,10 @@ class PlantNode(Node):
         self._clock_bytes = self._clock_cdr.payload()
         self._transmitted = self._plant.transmitted_torque
         self._t = t
-        if self._dropout(t):
+        if self._rod_dropped:
             self._dropped += 1
+        if self._hall_dropped:
+            self._hall_dropped_count += 1
         self._publish_sample()
         if truth is not None:
             self._truth_pub.publish(truth)
@@ -593,28 +772,35 @@ class PlantNode(Node):
     def _publish_sample(self) -> None:
         """/clock then the cached sensor messages of the current sample."""
         self._clock_pub.publish(self._clock_bytes)
-        self._hall_pub.publish(self._hall_bytes)
-        if not self._dropout(self._t):
+        if not self._hall_dropped:
+            self._hall_pub.publish(self._hall_bytes)
+        if not self._rod_dropped:
             self._push_rod_pub.publish(self._push_rod_bytes)
         self._last_publish = time.monotonic()
 
     def _on_command_lockstep(self, data: bytes) -> None:
+        huge = False
         try:
-            sec, nanosec, u = command_from_cdr(data)
-        except (ValueError, struct.error):  # not a JointState a publisher of the type could send
-            sec = nanosec = -1
-            u = NAN
+            sec, nanosec, u = parse_command(data)
+        except CommandRejected as exc:
+            if exc.stamp is None:
+                self._reject(exc.reason)  # not a well-formed command: it answers no sample
+                return
+            (sec, nanosec), u, huge = exc.stamp, 0.0, True
         if self._state != _RUNNING or nanosec != self._nanosec or sec != self._sec:
             # A late duplicate (after a resend) or a command for another sample: never applied.
-            self._rejected += 1
-            self._update_level()
+            self._reject("stamp_old" if (sec, nanosec) < (self._sec, self._nanosec) else "stamp_mismatch")
             return
-        if not math.isfinite(u):
+        if huge:
+            # Its sample's answer, but the torque is not credible: 0 N·m, so the run goes on.
+            self._reject("huge")
+        elif not math.isfinite(u):
             self._nonfinite += 1
             u = 0.0
             self._update_level()
         plant = self._plant
-        plant.step(u, self._dt)
+        # A lost command (fault): the sample is answered with 0 N·m.
+        self._faults.step(self._faults.command(u), self._dt)
         # Truth of sample k: the state the sensors saw and the torque held from t_k to t_{k+1}
         # (published by _next_sample right after sample k + 1).
         truth = self._truth_payload(self._x, self._transmitted, plant.applied_torque)
@@ -627,9 +813,18 @@ class PlantNode(Node):
     # ------------------------------------------------------------------------------ realtime
     def _on_command_realtime(self, data: bytes) -> None:
         try:
-            u = command_from_cdr(data)[2]
-        except (ValueError, struct.error):
-            u = NAN
+            sec, nanosec, u = parse_command(data)
+        except CommandRejected as exc:
+            self._reject(exc.reason)
+            return
+        stamp = (sec, nanosec)
+        if stamp < self._command_stamp:
+            self._reject("stamp_old")  # computed from older samples than the command held
+            return
+        if self._faults.active("command_loss"):
+            self._faults.command(u)  # counted as lost; the held command ages into the timeout
+            return
+        self._command_stamp = stamp
         if not math.isfinite(u):
             self._nonfinite += 1
             u = 0.0
@@ -647,17 +842,21 @@ class PlantNode(Node):
             if elapsed > self._max_step_ns:
                 elapsed = self._max_step_ns
             if elapsed > 0:  # a clock that stood still (or jumped back) holds the state
-                plant.step(self._u_held, elapsed * 1e-9)
+                self._faults.step(self._u_held, elapsed * 1e-9)
         self._k += 1
         t = plant.t
         if self._k_stop is not None and t >= self._run_duration - 1e-9:
             self._complete()
             return
         self._stamp_all(now_ns)
+        self._fault_time(t)
         if not self._measure(t):
             return
-        self._hall_pub.publish(self._hall_bytes)
-        if self._dropout(t):
+        if self._hall_dropped:
+            self._hall_dropped_count += 1
+        else:
+            self._hall_pub.publish(self._hall_bytes)
+        if self._rod_dropped:
             self._dropped += 1
         else:
             self._push_rod_pub.publish(self._push_rod_bytes)
@@ -705,7 +904,7 @@ class PlantNode(Node):
         if resends:
             problems.append(f"{resends} resends")
         if rejected:
-            problems.append(f"{rejected} commands with a wrong stamp")
+            problems.append(f"{rejected} rejected commands")
         if nonfinite:
             problems.append(f"{nonfinite} non-finite commands")
         if problems:
@@ -742,10 +941,15 @@ class PlantNode(Node):
             "commands_applied" if self._mode == "lockstep" else "commands_received": self._applied,
             "commands_nonfinite": self._nonfinite,
             "push_rod_dropped": self._dropped,
-            "push_rod_dropout": self._dropout(self._plant.t),
+            "push_rod_dropout": self._rod_dropped,
+            "hall_dropped": self._hall_dropped_count,
+            "hall_dropout": self._hall_dropped,
+            "commands_lost": self._faults.commands_lost,
+            "faults_active": ",".join(self._faults.active_kinds) or "-",
+            "commands_rejected": self._rejected,
+            **{f"commands_rejected_{reason}": count for reason, count in self._rejected_by.items()},
         }
         if self._mode == "lockstep":
-            values["commands_rejected"] = self._rejected
             values["resends"] = self._resends
         else:
             values["command_timeouts"] = self._timeout_ticks
@@ -773,11 +977,12 @@ class PlantNode(Node):
         steps, wall, rate = self._throughput()
         extra = (f"{self._applied} commands applied, {self._rejected} rejected, {self._resends} resends"
                  if self._mode == "lockstep" else
-                 f"{self._applied} commands received, {self._timeout_ticks} timeout ticks")
+                 f"{self._applied} commands received, {self._rejected} rejected, {self._timeout_ticks} timeout ticks")
         self.get_logger().info(
             f"{self._state}: {steps} steps, {wall:.3f} s wall, {rate:.0f} steps/s, "
             f"{self._cpu_per_step() * 1e6:.0f} µs CPU per step, sim time {self._plant.t:.4f} s; "
-            f"{extra}, {self._nonfinite} non-finite, {self._dropped} push-rod messages dropped")
+            f"{extra}, {self._nonfinite} non-finite, {self._dropped} push-rod and {self._hall_dropped_count} Hall "
+            f"messages dropped, {self._faults.commands_lost} commands lost")
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -10,6 +10,8 @@ Lockstep (``clock_mode = lockstep``)
     Each ``/clock`` message (the plant's sample time t) gets the sample for t with the clock's exact
     stamp: the table row k = round(t·publish_rate) when t is on that grid within 1 µs, else
     :meth:`Reference.evaluate` (t). A repeated ``/clock`` is answered again (the plant's resend).
+    A malformed ``/clock`` or an invalid time is not answered and is counted on ``/diagnostics``
+    (``rejected_clock_<reason>``, level WARN in the period it happened; see :data:`REJECT_REASONS`).
 Realtime (``clock_mode = realtime``)
     A node-clock timer at publish_rate publishes the sample of run time t = now − first tick,
     stamped now, from the nearest table row by a Taylor expansion in the table's own derivatives
@@ -56,14 +58,37 @@ Sample = tuple[float, float, float, float, float, float]
 _CLOCK_STAMP = {0: struct.Struct(">iI"), 1: struct.Struct("<iI")}
 
 
-def clock_from_cdr(data: bytes) -> tuple[int, int]:
-    """(sec, nanosec) of a serialised rosgraph_msgs/Clock (classic CDR: the Time right after the header)."""
-    if len(data) < 12 or data[0] != 0 or data[1] not in (0, 1):
-        from rclpy.serialization import deserialize_message
+#: Why a /clock message is rejected (the /diagnostics keys rejected_clock_<reason>): ``malformed``,
+#: not a classic-CDR Clock (shorter than its 12 bytes, another encapsulation); ``stamp``, an invalid
+#: time (sec < 0, nanosec >= 1e9). Any valid time has its sample (0 before the lead-in, the last one
+#: held past the end), and the node keeps no state between samples, so a time older than the
+#: previous one is answered too, with its own sample and stamp (counted as ``clock_backwards``):
+#: the controller, which does keep state, rejects a reference older than its latest.
+REJECT_REASONS = ("malformed", "stamp")
 
-        clock = deserialize_message(data, ClockMsg).clock
-        return clock.sec, clock.nanosec
-    return _CLOCK_STAMP[data[1]].unpack_from(data, 4)
+
+class ClockRejected(Exception):
+    """A /clock message that failed validation; ``reason`` is one of :data:`REJECT_REASONS`."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+def clock_from_cdr(data: bytes) -> tuple[int, int]:
+    """(sec, nanosec) of a serialised rosgraph_msgs/Clock (classic CDR: the Time right after the header).
+
+    Raises
+    ------
+    ClockRejected
+        Not decodable (``malformed``) or not a valid time (``stamp``); never another exception.
+    """
+    if len(data) < 12 or data[0] != 0 or data[1] > 1:
+        raise ClockRejected("malformed")
+    sec, nanosec = _CLOCK_STAMP[data[1]].unpack_from(data, 4)
+    if sec < 0 or nanosec >= _NS_PER_S:
+        raise ClockRejected("stamp")
+    return sec, nanosec
 
 
 def taylor_sample(row: Sample, delta: float, r: float) -> Sample:
@@ -138,6 +163,13 @@ class ReferenceNode(Node):
         self._held = 0           # samples past the end (the last one held)
         self._run_time = NAN     # run time of the latest sample (s)
         self._first_tick_ns: int | None = None
+        # Lockstep input: the latest accepted /clock (ns), and the rejected ones by reason.
+        self._clock_ns = -1
+        self._clock_backwards = 0
+        self._rejected = {f"rejected_clock_{r}": 0 for r in REJECT_REASONS}
+        self._rejected_total = 0
+        self._rejected_mark = 0  # the total at the last report: WARN while it grew since
+        self._last_rejected = "-"
 
         # One message, serialised once; each sample patches stamp, time_from_start and the values.
         point = JointTrajectoryPoint(positions=[0.0], velocities=[0.0], accelerations=[0.0],
@@ -198,8 +230,15 @@ class ReferenceNode(Node):
                 return
             self._subscribers_needed = 0
             self.get_logger().info("the controller and a recorder subscribe: answering /clock")
-        sec, nanosec = clock_from_cdr(data)
+        try:
+            sec, nanosec = clock_from_cdr(data)
+        except ClockRejected as exc:
+            self._reject(exc.reason)
+            return
         ns = sec * _NS_PER_S + nanosec
+        if ns < self._clock_ns:
+            self._clock_backwards += 1
+        self._clock_ns = ns
         t = ns * 1e-9
         self._run_time = t
         # The clock's exact stamp (no float round trip), so equal samples carry equal stamps.
@@ -222,30 +261,51 @@ class ReferenceNode(Node):
             sample = taylor_sample(self._table.sample(k), t - k / self._rate, r)
         self._publish(now_ns, run_ns, sample)
 
+    def _reject(self, reason: str) -> None:
+        """Count a rejected /clock message (not answered); the first since a report publishes one."""
+        self._rejected[f"rejected_clock_{reason}"] += 1
+        self._rejected_total += 1
+        self._last_rejected = f"clock: {reason}"
+        if self._rejected_total == self._rejected_mark + 1:
+            self.get_logger().warning(f"rejected a {TOPIC_CLOCK} message ({reason}): not answered",
+                                      throttle_duration_sec=1.0)
+            self._on_diagnostics(mark=False)
+
     # ------------------------------------------------------------------------------ diagnostics
-    def _on_diagnostics(self) -> None:
+    def _on_diagnostics(self, mark: bool = True) -> None:
+        level = "OK"
         if self._published == 0:
             message = f"waiting for {TOPIC_CLOCK}" if self._mode == "lockstep" else "starting"
         elif self._run_time > self._t_last:
             message = "past the end of the profile: holding the last sample"
         else:
             message = "publishing"
+        rejected = self._rejected_total - self._rejected_mark
+        if rejected:
+            level = "WARN"
+            message = (f"{rejected} {TOPIC_CLOCK} messages rejected since the last report "
+                       f"(last {self._last_rejected}); {message}")
+        if mark:
+            self._rejected_mark = self._rejected_total
         values = {"mode": self._mode, "samples_published": self._published, "run_time": self._run_time,
                   "profile_duration": self._end, "publish_rate": self._rate,
                   "off_grid_evaluations": self._off_grid, "held_samples": self._held,
-                  "profile": self._reference.spec.profile}
+                  "profile": self._reference.spec.profile,
+                  "rejected_messages": self._rejected_total, "last_rejected": self._last_rejected,
+                  **self._rejected, "clock_backwards": self._clock_backwards}
         array = DiagnosticArray()
         if self._mode == "lockstep" and self._published:
             array.header.stamp = stamp_from_ns(self._stamp_ns)  # the latest sample time, the rig's time base
         else:
             array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [diagnostic_status(STATUS_NAME, "OK", message, values)]
+        array.status = [diagnostic_status(STATUS_NAME, level, message, values)]
         self._diag_pub.publish(array)
 
     def close(self) -> None:
         """Log a one-line summary (called by :func:`run_node` after the spin ends)."""
         self.get_logger().info(f"{self._published} samples published, run time {self._run_time:.4f} s, "
-                               f"{self._off_grid} off-grid, {self._held} held past the end")
+                               f"{self._off_grid} off-grid, {self._held} held past the end, "
+                               f"{self._rejected_total} {TOPIC_CLOCK} messages rejected")
 
 
 def main(args: Sequence[str] | None = None) -> int:
