@@ -29,6 +29,7 @@ import math
 import os
 import shutil
 import signal as signal_module
+import subprocess
 import sys
 import threading
 import time
@@ -300,10 +301,30 @@ def _diagnostics_probe(context: Any, test: str, watch: _Watch, *, clock: bool = 
     return node, executor
 
 
+#: SCHED_FIFO priority of realtime node processes (1-99; low: kernel threads keep precedence).
+REALTIME_PRIORITY = 10
+
+
+def realtime_priority_available() -> bool:
+    """Whether node processes can be started at SCHED_FIFO priority here (``chrt``, root or CAP_SYS_NICE)."""
+    if shutil.which("chrt") is None:
+        return False
+    try:
+        return subprocess.run(["chrt", "--fifo", str(REALTIME_PRIORITY), "true"], capture_output=True,
+                              timeout=5).returncode == 0
+    except (OSError, subprocess.SubprocessError):
+        return False
+
+
 def _node_specs(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], params: Path, bag: Path,
                 mode: str) -> list[NodeSpec]:
     exe = node_executable()
     lockstep = mode == "lockstep"
+    if not lockstep and realtime_priority_available():
+        # A HIL loop on the wall clock runs at real-time priority, as on the real rig's target: the
+        # timer-driven nodes then keep their 1 kHz against ordinary load (Linux still reserves 5 % of
+        # each core for everything else, so a runaway node cannot lock the machine).
+        exe = ["chrt", "--fifo", str(REALTIME_PRIORITY), *exe]
     duration = run_duration(config)
     specs = {
         "reference": NodeSpec("reference", command=exe + ["reference"], params_files=[params],
@@ -426,7 +447,9 @@ def run_test(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], test_d
     simulated = run_duration(config)
     entry: dict[str, Any] = {"name": test.name, "title": test.title, "status": "failed", "reason": None,
                              "log_tail": None, "bag": str(bag), "params": str(params), "report": None,
-                             "score": None, "figures": {}, "mode": mode}
+                             "score": None, "figures": {}, "mode": mode,
+                             "realtime_priority": (REALTIME_PRIORITY if mode == "realtime"
+                                                   and realtime_priority_available() else None)}
     watch = _Watch()
     wall0 = time.monotonic()
     timing: dict[str, Any] = {"simulated_s": simulated}
