@@ -314,10 +314,10 @@ def test_lockstep_faults_are_recorded_applied_and_equal_the_offline_run(tmp_path
                 specs = [NodeSpec(name, parameters={**NODE_CONFIG.get(name, {}), "wait_for_recorder": True})
                          for name in ("plant", "reference", "controller")]
                 with Rig(specs, run_dir=tmp_path / "rig", domain_id=domain) as rig:
-                    probe.spin_until(lambda: len(probe.messages[TOPIC_TRUTH]) >= steps, GRAPH_TIMEOUT + 60,
-                                     f"{steps} truth samples", rig)
-                    probe.spin_until(lambda: "run complete" in rig["plant"].tail(5), 10.0, "'run complete'", rig)
-                    end_faults = len(probe.messages[TOPIC_FAULTS])
+                    # The recorder is in the plant's start gate, this probe is not (it may match late):
+                    # the samples are checked in the bag, which holds every one.
+                    probe.spin_until(lambda: "run complete" in rig["plant"].tail(5), GRAPH_TIMEOUT + 60,
+                                     "'run complete'", rig)
                 code = recording["recorder"].stop(signal.SIGINT, 5.0)
         finally:
             probe.close()
@@ -325,7 +325,9 @@ def test_lockstep_faults_are_recorded_applied_and_equal_the_offline_run(tmp_path
     assert rig.exit_codes == {"plant": 0, "reference": 0, "controller": 0}, rig.describe()
 
     # (a) /ehb/faults: a message at start-up and at each edge, stamped with the sample time; the bag has them.
-    faults = probe.messages[TOPIC_FAULTS][:end_faults]
+    in_bag = _bag_messages(bag)
+    faults = sorted((deserialize_message(raw, DiagnosticArray) for raw in in_bag.get(TOPIC_FAULTS, [])),
+                    key=lambda m: m.header.stamp.sec * 10**9 + m.header.stamp.nanosec)
     edges = _fault_edges(faults)
     expected_kinds = {"hall_freeze", "push_rod_freeze", "pwm_stuck", "noise_burst", "push_rod_delay", "kd_drift",
                       "deadzone_drift", "command_loss", "torque_limit", "hall_dropout", "push_rod_dropout"}
@@ -336,15 +338,18 @@ def test_lockstep_faults_are_recorded_applied_and_equal_the_offline_run(tmp_path
         want = [(0, False), (round(start * 1000) * ms, True)] + ([(round(end * 1000) * ms, False)] if end >= 0 else [])
         assert edges[kind] == want, kind
     assert faults[0].header.stamp.sec == faults[0].header.stamp.nanosec == 0
-    recorded = [deserialize_message(raw, DiagnosticArray) for raw in _bag_messages(bag).get(TOPIC_FAULTS, [])]
-    assert _fault_edges(recorded) == edges, "the bag's /ehb/faults"
+    heard = [m for m in probe.messages[TOPIC_FAULTS]]
+    if heard and heard[0].header.stamp.sec == heard[0].header.stamp.nanosec == 0:  # heard from the start
+        assert _fault_edges(heard) == edges, "the probe's /ehb/faults against the bag's"
 
     # (b) the sensor data in the windows.
     def by_stamp(raws):
         return {(m := deserialize_message(raw, JointState)).header.stamp.nanosec // ms
                 + 1000 * m.header.stamp.sec: m for raw in raws}
-    hall, rod = by_stamp(probe.messages[TOPIC_HALL]), by_stamp(probe.messages[TOPIC_PUSH_ROD])
-    truth = [deserialize_message(raw, JointState) for raw in probe.messages[TOPIC_TRUTH][:steps]]
+    hall, rod = by_stamp(in_bag[TOPIC_HALL]), by_stamp(in_bag[TOPIC_PUSH_ROD])
+    truth_by_stamp = by_stamp(in_bag[TOPIC_TRUTH])
+    assert sorted(truth_by_stamp) == list(range(steps)), "every truth sample is in the bag"
+    truth = [truth_by_stamp[k] for k in range(steps)]
     assert {hall[k].position[0] for k in range(400, 450)} == {hall[399].position[0]}
     assert len({tuple(rod[k].position) for k in range(500, 550)}) == 1 and rod[500].position[0] == rod[499].position[0]
     assert {rod[k].position[1] for k in range(600, 620)} == {int(0.3 * 4095 + 0.5) / 4095}  # the decoder rounds half up

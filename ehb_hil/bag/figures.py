@@ -42,7 +42,12 @@ _FAULT_COLOURS: tuple[str, ...] = ("tab:orange", "tab:purple", "tab:olive", "tab
 def _figure(rows: int, cols: int = 1, *, size: tuple[float, float] = (9.0, 7.0)):
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=size, dpi=_DPI, layout="constrained")
+    # Fixed margins instead of a layout engine: constrained layout measured about half of the drawing
+    # time (it re-measures every tick label), which the campaign pays on every test.
+    fig = Figure(figsize=size, dpi=_DPI)
+    height = size[1]
+    fig.subplots_adjust(left=0.09 if cols == 1 else 0.06, right=0.98, bottom=0.5 / height + 0.02,
+                        top=1.0 - 0.55 / height, hspace=0.45 if cols == 1 else 0.6, wspace=0.3)
     axes = fig.subplots(rows, cols, sharex=True, squeeze=False)
     return fig, axes
 

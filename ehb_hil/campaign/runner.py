@@ -544,8 +544,16 @@ def run_test(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], test_d
             progress.update(test.name, None)
             stop_start = time.monotonic()
             codes = {}
+            # SIGINT to reference, controller and plant in that order, then wait for them together (each
+            # takes 0.2-0.4 s to shut rclpy down; one after the other cost a second per test); the
+            # recorder only once they are gone, so it has everything they published.
+            rig_nodes = [n for n in STOP_ORDER if n != "recorder" and n in rig.processes]
+            for name in rig_nodes:
+                rig[name].send_signal(signal_module.SIGINT)
+            for name in rig_nodes:
+                rig[name].wait(options.stop_timeout)
             for name in STOP_ORDER:
-                if name in rig.processes:
+                if name in rig.processes:  # no-op for an exited node; a hung one is signalled again, then killed
                     timeout = options.stop_timeout * (2 if name == "recorder" else 1)
                     codes[name] = rig[name].stop(signal_module.SIGINT, timeout)
             rig.stop()
