@@ -531,6 +531,10 @@ def run_test(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], test_d
                 # (Realtime nodes keep ticking on their timers, so they never go idle.) The last samples may still be in flight (async writers, a recorder behind on a loaded
                 # machine): stopping a writer now would lose them, so wait until every process is idle.
                 timing["drain_s"] = _wait_until_idle(rig, timeout=options.stop_timeout * 2)
+            if failure is None:
+                # The recorder asks the nodes for their parameters (run.yaml): give it the time to hear
+                # the answers while the nodes still live.
+                timing["parameters_s"] = _wait_for_parameters(bag, timeout=options.stop_timeout)
             plant_wall = _float_value(watch.last_values.get("plant", {}), "wall_time")
             if watch.state in ("complete", "diverged") and plant_wall:
                 # The plant's own wall time from its first sample: the diagnostics arrive up to a
@@ -612,6 +616,20 @@ def run_test(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], test_d
     else:
         entry["status"] = "passed"
     return entry
+
+
+def _wait_for_parameters(bag: Path, *, timeout: float) -> float:
+    """Wait until the recorder's run.yaml holds every rig node's parameters (at most ``timeout`` s)."""
+    start = time.monotonic()
+    while time.monotonic() - start < timeout:
+        try:
+            run = yaml.safe_load((bag / "run.yaml").read_text()) or {}
+        except (OSError, yaml.YAMLError):
+            run = {}
+        if set(_RIG_NODES) <= set(run.get("parameters") or {}):
+            break
+        time.sleep(0.05)
+    return time.monotonic() - start
 
 
 def _wait_until_idle(rig: Rig, *, timeout: float, window: float = 0.25) -> float:

@@ -65,6 +65,8 @@ KNOWN_TYPES: dict[str, str] = {
     "/clock": "rosgraph_msgs/msg/Clock",
 }
 DISCOVERY_PERIOD = 1.0  # s
+PARAMETER_POLL_PERIOD = 0.1  # s, until every rig node's parameters are captured
+PARAMETER_RETRY = 1.0  # s without an answer before a parameter request is sent again
 #: How often the recorded topics' queues are taken (s of wall time); they hold 10,000 messages each.
 POLL_PERIOD = 0.005
 
@@ -170,7 +172,10 @@ class RecorderNode(Node):
         # The full parameter set of each rig node, read from its parameter services once it is up.
         self.node_parameters: dict[str, dict[str, Any]] = {}
         self._parameter_clients: dict[str, Any] = {}
-        self._parameters_pending: set[str] = set()
+        # node name -> monotonic time of the request: rmw_fastrtps drops a service response when the
+        # client's reader is not yet matched at the server ("failed to send response"), so a request
+        # unanswered for PARAMETER_RETRY s is asked again.
+        self._parameters_pending: dict[str, float] = {}
         # The first 12 bytes (encapsulation + header.stamp) of every /ehb/truth message received.
         self._truth_heads = bytearray()
         self._polled: list[_Polled] = []
@@ -183,6 +188,9 @@ class RecorderNode(Node):
         self._write_run_yaml("recording")
         self._discover()
         self.create_timer(DISCOVERY_PERIOD, self._discover)
+        # The rig nodes' parameters are asked for as soon as their services appear (a lockstep test can
+        # be over within a second, before the next discovery tick); the timer stops once all are in.
+        self._parameter_timer = self.create_timer(PARAMETER_POLL_PERIOD, self._poll_parameters)
         self.create_timer(POLL_PERIOD, self._poll)
         self.create_timer(self.writer.flush_period / 2, self.writer.flush_if_due)
         self.get_logger().info(f"recording {len(self._recorded)} topic(s) to {self.writer.path}")
@@ -280,12 +288,13 @@ class RecorderNode(Node):
         from rclpy.parameter_client import AsyncParameterClient
 
         for name in RIG_NODES:
-            if name in self.node_parameters or name in self._parameters_pending:
+            asked = self._parameters_pending.get(name)
+            if name in self.node_parameters or (asked is not None and time.monotonic() - asked < PARAMETER_RETRY):
                 continue
             client = self._parameter_clients.setdefault(name, AsyncParameterClient(self, name))
             if not client.services_are_ready():
                 continue
-            self._parameters_pending.add(name)
+            self._parameters_pending[name] = time.monotonic()
             client.list_parameters().add_done_callback(
                 lambda future, name=name, client=client: self._on_parameter_names(name, client, future))
 
@@ -300,8 +309,14 @@ class RecorderNode(Node):
         values = [parameter_value_to_python(v) for v in future.result().values]
         self.node_parameters[name] = {n: (list(v) if isinstance(v, (list, tuple)) or hasattr(v, "tolist") else v)
                                       for n, v in zip(names, values)}
-        self._parameters_pending.discard(name)
+        self._parameters_pending.pop(name, None)
         self._write_run_yaml("recording")
+
+    def _poll_parameters(self) -> None:
+        if all(name in self.node_parameters for name in RIG_NODES):
+            self._parameter_timer.cancel()
+            return
+        self._capture_parameters()
 
     def _discover(self) -> None:
         """Subscribe to requested topics of unknown type and to new ``/ehb/**`` topics, once they exist."""
