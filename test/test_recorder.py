@@ -367,19 +367,13 @@ def test_lockstep_bag_holds_exactly_what_was_published(tmp_path: Path, domain: i
                     probe.spin_until(lambda: len(probe.messages[TOPIC_TRUTH]) >= LOCKSTEP_STEPS, GRAPH_TIMEOUT + 30,
                                      f"{LOCKSTEP_STEPS} truth samples", rig, recording)
                     cpu = recording["recorder"].cpu_seconds()
+                    from ehb_hil.campaign.runner import _wait_until_idle, parameters_captured
 
-                    def parameters_captured() -> bool:  # asked from the nodes' services while they live
-                        try:
-                            run = yaml.safe_load((bag / "run.yaml").read_text()) or {}
-                        except (OSError, yaml.YAMLError):
-                            return False
-                        return {"plant", "controller", "reference"} <= set(run.get("parameters") or {})
-
-                    probe.spin_until(parameters_captured, GRAPH_TIMEOUT, "the nodes' parameters in run.yaml",
-                                     rig, recording)
+                    # Asked from the nodes' parameter services while they live.
+                    probe.spin_until(lambda: parameters_captured(bag), GRAPH_TIMEOUT,
+                                     "the nodes' parameters in run.yaml", rig, recording)
                     # As the campaign does: the writers live until every process is idle, so a sample the
                     # recorder missed on a loaded machine is repaired (heartbeat) before they exit.
-                    from ehb_hil.campaign.runner import _wait_until_idle
 
                     _wait_until_idle(recording, timeout=10.0)
                 # At SIGINT the recorder writes what the middleware still queues.

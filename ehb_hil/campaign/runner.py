@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import math
 import os
 import shutil
@@ -38,7 +37,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import yaml
 
@@ -47,9 +46,6 @@ from ehb_hil.campaign.claims import SETTLING_TIME, evaluate_claims, settling_key
 from ehb_hil.campaign.scenario import (Scenario, ScenarioTest, load_scenario, resolve_tests, run_duration,
                                        configure_tests)
 from ehb_hil.rig_processes import NodeSpec, Rig, probe_context, reserve_domain_id
-
-if TYPE_CHECKING:
-    from rclpy.task import Future
 
 __all__ = ["CampaignOptions", "run_campaign", "run_test", "node_executable", "main", "campaign_main"]
 
@@ -183,16 +179,6 @@ def node_executable() -> list[str]:
     if script.is_file() and os.access(script, os.X_OK):
         return [str(script)]
     return [sys.executable, "-m", "ehb_hil.cli"]
-
-
-def _json_default(value: Any) -> Any:
-    import numpy as np
-
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
 def _clean(value: Any) -> Any:
@@ -380,15 +366,19 @@ def _score_test(test: ScenarioTest, bag: Path, bands: Sequence[float], mode: str
     return {"score": score, "figures": _settling_figures(data, score, bands)}
 
 
-def draw_test_figures(bag: str, test_dir: str, thresholds: Any) -> dict[str, str]:
-    """A test's figures and its report.md (run in the figure worker process); figure name -> PNG path."""
+def draw_test_figures(bag: str, test_dir: str, score: Mapping[str, Any]) -> dict[str, str]:
+    """A test's figures and its report.md from its score (run in the figure worker process).
+
+    Returns
+    -------
+    dict
+        Figure name -> PNG path.
+    """
     from ehb_hil.bag.figures import run_figures
     from ehb_hil.bag.reader import read_run
     from ehb_hil.bag.report import write_report
-    from ehb_hil.bag.score import score_run
 
     data = read_run(bag)
-    score = score_run(data, thresholds=thresholds)
     figures = {k: str(v) for k, v in run_figures(data, Path(test_dir) / "figures", score=score).items()}
     write_report(score, Path(test_dir) / "report.md", figures=figures)
     return figures
@@ -457,7 +447,7 @@ def run_test(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], test_d
     pending_faults = sorted(test.faults, key=lambda f: f.at)
     fired: list[dict[str, Any]] = []
     specs = _node_specs(test, config, params, bag, mode)
-    from rclpy.task import Future  # noqa: F811 - here, not at import: planning a campaign needs no rclpy
+    from rclpy.task import Future  # here, not at import: planning a campaign needs no rclpy
 
     with contextlib.ExitStack() as stack:
         domain = stack.enter_context(reserve_domain_id(timeout=60.0))
@@ -618,16 +608,19 @@ def run_test(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], test_d
     return entry
 
 
+def parameters_captured(bag: Path) -> bool:
+    """Whether the recorder's run.yaml in ``bag`` already holds the parameters of plant, controller, reference."""
+    try:
+        run = yaml.safe_load((bag / "run.yaml").read_text()) or {}
+    except (OSError, yaml.YAMLError):
+        return False
+    return isinstance(run, dict) and set(_RIG_NODES) <= set(run.get("parameters") or {})
+
+
 def _wait_for_parameters(bag: Path, *, timeout: float) -> float:
-    """Wait until the recorder's run.yaml holds every rig node's parameters (at most ``timeout`` s)."""
+    """Wait until :func:`parameters_captured` (at most ``timeout`` s); the wait (s)."""
     start = time.monotonic()
-    while time.monotonic() - start < timeout:
-        try:
-            run = yaml.safe_load((bag / "run.yaml").read_text()) or {}
-        except (OSError, yaml.YAMLError):
-            run = {}
-        if set(_RIG_NODES) <= set(run.get("parameters") or {}):
-            break
+    while time.monotonic() - start < timeout and not parameters_captured(bag):
         time.sleep(0.05)
     return time.monotonic() - start
 
@@ -750,7 +743,7 @@ def run_campaign(scenario: Scenario, tests: Sequence[ScenarioTest], configs: Map
             results[test.name] = entry
             if entry.get("score") is not None:
                 figures[test.name] = worker.submit(draw_test_figures, entry["bag"], str(out / test.name),
-                                                   _thresholds(test, mode))
+                                                   entry["score"])
             snapshot("running")
         progress.line(_end_line(index, len(tests), entry))
         if entry["status"] != "passed" and entry.get("log_tail"):
