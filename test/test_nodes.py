@@ -252,6 +252,37 @@ def test_realtime_loop_runs_at_rate_and_reports_timing(tmp_path: Path, domain: i
     assert np.all(np.isfinite(x1)) and np.max(np.abs(x1)) < 10.0, "the realtime loop diverged"
 
 
+def test_realtime_reference_starts_its_profile_only_once_its_listeners_hear_it(tmp_path: Path,
+                                                                               domain: int) -> None:
+    """The realtime profile is the test's clock: a sample before the controller and the recorder
+    subscribe would start the test without them (on a loaded machine discovery took 0.9 s)."""
+    from ehb_hil.nodes.common import RIG_QOS
+
+    waiting = "waiting for 2 subscribers"
+    with probe_context(domain) as context:
+        probe = Probe(context, {TOPIC_REFERENCE: (JointTrajectory, False), TOPIC_DIAGNOSTICS: (DiagnosticArray, False)})
+        try:
+            specs = rig_specs({"reference": {"clock_mode": "realtime", "wait_for_recorder": True}}, ("reference",))
+            with Rig(specs, run_dir=tmp_path, domain_id=domain) as rig:
+                def reports() -> list[DiagnosticStatus]:
+                    return [s for a in probe[TOPIC_DIAGNOSTICS] if (s := status_of(a, "ehb_hil/reference"))]
+                probe.spin_until(lambda: any(waiting in s.message for s in reports()), GRAPH_TIMEOUT,
+                                 "a reference report 'waiting for 2 subscribers'", rig)
+                probe.spin_for(1.0)  # one subscriber (the probe) for a second: still no sample
+                assert probe[TOPIC_REFERENCE] == [], "the profile started with one of two subscribers"
+                second = probe.node.create_subscription(JointTrajectory, TOPIC_REFERENCE, lambda _: None,
+                                                        RIG_QOS)
+                probe.spin_until(lambda: len(probe[TOPIC_REFERENCE]) >= 10, GRAPH_TIMEOUT,
+                                 "reference samples once a second subscriber (the recorder) matched", rig)
+                probe.node.destroy_subscription(second)
+        finally:
+            probe.close()
+    first = probe.decoded(TOPIC_REFERENCE)[0].points[0].time_from_start
+    # The node had been up for over a second; its profile's clock starts at the gate, not at start-up.
+    assert first.sec + first.nanosec * 1e-9 < 0.5, first
+    assert all(s.level == DiagnosticStatus.OK for s in reports()), [s.message for s in reports()]
+
+
 # --------------------------------------------------------------------------- (c) watchdog
 DROPOUT = (1.0, 2.0)  # plant run time (s)
 PLANT_STATUS = "ehb_hil/plant"

@@ -308,8 +308,9 @@ def _node_specs(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], par
         exe = realtime_prefix() + exe
     duration = run_duration(config)
     specs = {
+        # The reference waits for the recorder in both modes: realtime, its profile is the test's clock.
         "reference": NodeSpec("reference", command=exe + ["reference"], params_files=[params],
-                              parameters={"wait_for_recorder": lockstep}),
+                              parameters={"wait_for_recorder": True}),
         "controller": NodeSpec("controller", command=exe + ["controller"], params_files=[params],
                                parameters={"wait_for_recorder": lockstep}),
         "plant": NodeSpec("plant", command=exe + ["plant"], params_files=[params],

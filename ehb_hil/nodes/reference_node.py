@@ -15,7 +15,9 @@ Lockstep (``clock_mode = lockstep``)
     :data:`ehb_hil.wire.CLOCK_REJECT_REASONS`).
 Realtime (``clock_mode = realtime``)
     A node-clock timer at publish_rate publishes the sample of run time t = now − first tick,
-    stamped now, from the nearest table row by a Taylor expansion in the table's own derivatives
+    stamped now; the first tick is the first at which the controller subscribes (and a recorder,
+    with ``wait_for_recorder``), so the profile never starts before its listeners hear it. Each
+    sample comes from the nearest table row by a Taylor expansion in the table's own derivatives
     (see :func:`ehb_hil.nodes.logic.reference.taylor_sample`).
 
 Past the end of the profile (after the table's last row, the grid point nearest lead_in + duration)
@@ -97,7 +99,14 @@ class ReferenceNode(ReferenceLogic, Node):
 
         # Lockstep with a recorder: samples are answered only once the recorder hears them too (the
         # plant resends an unanswered /clock sample, so nothing is lost by ignoring early ones).
-        self._subscribers_needed = 2 if p["wait_for_recorder"] and self._mode == "lockstep" else 0
+        # Realtime: the profile is the test's clock, so it starts only once the controller (and the
+        # recorder) hear it; on a loaded machine discovery took 0.9 s, a profile the controller
+        # never saw the start of.
+        recorder = 1 if p["wait_for_recorder"] else 0
+        if self._mode == "lockstep":
+            self._subscribers_needed = 1 + recorder if recorder else 0
+        else:
+            self._subscribers_needed = 1 + recorder
         if self._mode == "lockstep":
             # raw: the stamp is read from the wire bytes (no Python message per sample).
             self._clock_sub = self.create_subscription(ClockMsg, TOPIC_CLOCK, self._on_clock, RIG_QOS, raw=True)
@@ -144,7 +153,11 @@ class ReferenceNode(ReferenceLogic, Node):
     def _on_tick(self) -> None:
         now_ns = self._now_ns()
         if self._first_tick_ns is None:
+            if self._publisher.get_subscription_count() < self._subscribers_needed:
+                return
             self._first_tick_ns = now_ns
+            self.get_logger().info(f"{self._subscribers_needed} subscribers on {TOPIC_REFERENCE}: "
+                                   "the profile starts")
         run_ns = now_ns - self._first_tick_ns
         t = run_ns * 1e-9
         self._run_time = t

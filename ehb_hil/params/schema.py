@@ -262,7 +262,9 @@ _REFERENCE_SPECS: list[ParamSpec] = [
     _clock_mode(),
     _positive("publish_rate", 1000.0, "Realtime: rate at which reference samples are published (Hz)", "Hz"),
     ParamSpec("wait_for_recorder", False,
-              "Lockstep: answer /clock only once a recorder also subscribes to the reference"),
+              "Wait for a recorder as well as the controller: lockstep, answer /clock only once both "
+              "subscribe to the reference; realtime, start the profile only then (without it, once the "
+              "controller subscribes)"),
 ]
 
 

@@ -6,7 +6,7 @@ from typing import Any
 
 from ehb_hil.core.reference import Reference
 from ehb_hil.nodes.logic.stats import RejectionCounts
-from ehb_hil.topics import TOPIC_CLOCK
+from ehb_hil.topics import TOPIC_CLOCK, TOPIC_REFERENCE
 from ehb_hil.wire import CLOCK_REJECT_REASONS
 
 __all__ = ["ReferenceLogic", "Sample", "taylor_sample", "GRID_TOLERANCE"]
@@ -77,6 +77,8 @@ class ReferenceLogic:
         self._held = 0           # samples past the end (the last one held)
         self._run_time = NAN     # run time of the latest sample (s)
         self._first_tick_ns: int | None = None
+        # Matched subscriptions the first sample waits for (set by the node from wait_for_recorder).
+        self._subscribers_needed = 0
         # Lockstep input: the latest accepted /clock (ns), and the rejected ones by reason.
         self._clock_ns = -1
         self._clock_backwards = 0
@@ -100,7 +102,11 @@ class ReferenceLogic:
         """(level, message, values) of the /diagnostics status; ``mark``: a periodic report."""
         level = "OK"
         if self._published == 0:
-            message = f"waiting for {TOPIC_CLOCK}" if self._mode == "lockstep" else "starting"
+            if self._mode == "lockstep":
+                message = f"waiting for {TOPIC_CLOCK}"
+            else:
+                message = (f"waiting for {self._subscribers_needed} subscribers on {TOPIC_REFERENCE} "
+                           "(the controller, and the recorder with wait_for_recorder) to start the profile")
         elif self._run_time > self._t_last:
             message = "past the end of the profile: holding the last sample"
         else:
