@@ -23,8 +23,8 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- Also needed at run time, from pip: mcap and rosbags (bags; no standard rosdep key), and pyarrow,
-       tqdm, dask and distributed (ehb-hil sweep; installed with the rest of requirements.txt). -->
+  <!-- Also needed at run time, from pip: mcap and rosbags (bags; no standard rosdep key), and numba,
+       pyarrow, tqdm, dask and distributed (ehb-hil sweep; installed with the rest of requirements.txt). -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-scipy</test_depend>

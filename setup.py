@@ -67,11 +67,12 @@ setup(
     package_data={PACKAGE_NAME: ["fastdds_profiles.xml"]},
     # What the package imports at run time and pip can install (exact pins for the dev venv are in
     # requirements.txt): numpy (core), PyYAML (params files, scenarios, run.yaml), rosbags and mcap
-    # (bag write, read, repair), matplotlib (figures); pyarrow (runs.parquet), tqdm (progress bar),
-    # dask and distributed (the Dask engine) for ehb-hil sweep.
+    # (bag write, read, repair), matplotlib (figures); numba (the compiled batch engine), pyarrow
+    # (runs.parquet), tqdm (progress bar), dask and distributed (the Dask engine) for ehb-hil sweep.
     # rclpy and the message packages come from the ROS install (colcon) or from requirements.txt
     # (the ros-jazzy-* wheels); they are not pip requirements of the package itself.
-    install_requires=["numpy", "PyYAML", "rosbags", "mcap", "matplotlib", "pyarrow", "tqdm", "dask", "distributed"],
+    install_requires=["numpy", "PyYAML", "rosbags", "mcap", "matplotlib", "numba", "pyarrow", "tqdm", "dask",
+                      "distributed"],
     # Only the tests and tools/gen_ftac.py need these: scipy and sympy are independent references and
     # the code generator, mcap-ros2-support decodes recorded bags independently of ehb_hil's reader.
     extras_require={"test": ["pytest", "hypothesis", "scipy", "sympy", "mcap-ros2-support"]},

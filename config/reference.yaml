@@ -25,5 +25,5 @@ reference:
     clock_mode: lockstep
     # Realtime: rate at which reference samples are published (Hz); float > 0
     publish_rate: 1000.0
-    # Lockstep: answer /clock only once a recorder also subscribes to the reference; bool
+    # Wait for a recorder as well as the controller: lockstep, answer /clock only once both subscribe to the reference; realtime, start the profile only then (without it, once the controller subscribes); bool
     wait_for_recorder: false

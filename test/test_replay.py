@@ -217,7 +217,7 @@ def test_clock_rate_and_clock_without_the_truth_topic(bag: Path, bag_raw: dict[s
             try:
                 probe.spin_until(lambda: replay.returncode is not None, TIMEOUT + 20, "the replay to end", replay,
                                  fail_on_exit=False)
-                probe.spin_until(lambda: len(probe.messages["/ehb/command"]) >= SAMPLES, 5.0, "the commands",
+                probe.spin_until(lambda: len(probe.messages["/ehb/command"]) >= SAMPLES, TIMEOUT, "the commands",
                                  replay, fail_on_exit=False)
                 probe.spin_for(0.3, poll=0.01)
             finally:

@@ -21,7 +21,7 @@ import pytest
 from ehb_hil.errors import EXIT_USAGE
 from ehb_hil.sweep.command import main as sweep_main
 from ehb_hil.sweep.engines import chunk_bounds
-from ehb_hil.sweep.evaluate import METRIC_COLUMNS, evaluate_chunk
+from ehb_hil.sweep.evaluate import METRIC_COLUMNS, evaluate_chunk_batch
 from ehb_hil.sweep.plan import draw_seed, draw_values, overrides_of, plan_runs
 from ehb_hil.sweep.spec import load_spec
 
@@ -275,12 +275,13 @@ def test_passed_is_the_base_tests_limits_and_some_runs_fail(local_sweep) -> None
 
 
 def test_rows_do_not_depend_on_the_chunking_or_the_process(local_sweep, mixed_spec: Path) -> None:
-    """All four runs in one chunk in this process give the same floats as two workers' chunks."""
+    """All four runs in one chunk in this process give the same floats as two workers' chunks (the
+    default runner, the compiled batch: the same code both ways, so the same bits)."""
     _, out = local_sweep
     spec = load_spec(mixed_spec)
     plans = plan_runs(spec)
     rows = read_table(out / "runs.parquet").to_pylist()
-    here = evaluate_chunk(spec.base_config, [p.overrides(spec.axes) for p in plans], spec.thresholds)
+    here = evaluate_chunk_batch(spec.base_config, [p.overrides(spec.axes) for p in plans], spec.thresholds)
     assert [{k: r[k] for k in here[0]} for r in rows] == here
     assert [r["seed"] for r in rows] == [p.seed for p in plans]
     assert [overrides_of(spec.axes, r) for r in rows] == [p.overrides(spec.axes) for p in plans]

@@ -217,7 +217,7 @@ def _needed(prog: Program, outputs) -> list[tuple[sp.Symbol, sp.Expr]]:
 def emit() -> str:
     prog, (xs, xds, ths), consts, outputs = derive()
     defs = _needed(prog, outputs)
-    printer = PythonCodePrinter({"fully_qualified_modules": False, "allow_unknown_functions": True})
+    printer = _LawPrinter({"fully_qualified_modules": False, "allow_unknown_functions": True})
 
     def code(expr) -> str:
         return printer.doprint(expr).replace("math.tanh", "tanh")
@@ -229,25 +229,41 @@ def emit() -> str:
         "# flake8: noqa",
         "from math import tanh",
         "",
+        "from ehb_hil.core.controllers.base import sig, sig_d1, sig_d2, sig_d3",
+        "",
         f"ESTIMATES = {ESTIMATES!r}",
         f"CONSTANTS = {tuple(str(c) for c in consts)!r}",
         "OUTPUTS = ('u', 'z1', 'z2', 'z3', 'z4', 'alpha1', 'alpha2', 'alpha3', 'P2', 'P3', 'H1', 'H2') + tuple(",
         "    'rate_' + n for n in ESTIMATES)",
         "",
         "",
-        "def make_law(constants, S0, S1, S2, S3):",
-        '    """Bind gains, priors and the switch S with its derivatives; return law(x, xd, h)."""',
-        f"    ({names(str(c) for c in consts)},) = constants",
+        "def law(x, xd, h, constants, switch):",
+        '    """The law\'s OUTPUTS at estimate x, reference derivatives xd and parameter estimates h.',
         "",
-        "    def law(x, xd, h):",
-        f"        {names(str(s) for s in xs)} = x",
-        f"        {names(str(s) for s in xds)} = xd",
-        f"        ({names(str(s) for s in ths)},) = h",
+        "    ``constants`` are the gains and priors in CONSTANTS order, ``switch`` the switch's constants",
+        "    (SigSwitch.kernel). Plain floats and tuples: the controller runs this as Python and the batch",
+        '    engine (ehb_hil.core.batch) compiles it with numba, so both compute the same law."""',
+        f"    ({names(str(c) for c in consts)},) = constants",
+        f"    {names(str(s) for s in xs)} = x",
+        f"    {names(str(s) for s in xds)} = xd",
+        f"    ({names(str(s) for s in ths)},) = h",
     ]
-    lines += [f"        {sym} = {code(expr)}" for sym, expr in defs]
-    lines.append(f"        return ({names(code(o) for o in outputs)})")
-    lines += ["", "    return law", ""]
+    lines += [f"    {sym} = {code(expr)}" for sym, expr in defs]
+    lines.append(f"    return ({names(code(o) for o in outputs)})")
+    lines.append("")
     return "\n".join(lines)
+
+
+class _LawPrinter(PythonCodePrinter):
+    """Python code, the switch S0..S3 as calls of sig .. sig_d3 with the switch's constants."""
+
+    _SWITCH = {"S0": "sig", "S1": "sig_d1", "S2": "sig_d2", "S3": "sig_d3"}
+
+    def _print_Function(self, expr):
+        name = self._SWITCH.get(type(expr).__name__)
+        if name is None:
+            return super()._print_Function(expr)
+        return f"{name}({self._print(expr.args[0])}, switch)"
 
 
 def main(argv=None) -> int:

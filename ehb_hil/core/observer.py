@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 if TYPE_CHECKING:
     from ehb_hil.core.plant import PlantParams
 
-__all__ = ["ObserverDesign", "TwoMassObserver", "two_mass_state_matrix", "discretise"]
+__all__ = ["ObserverDesign", "TwoMassObserver", "two_mass_state_matrix", "discretise", "observer_update"]
 
 _HALL_RESOLUTION_P4 = 2.0 * math.pi / 24.0
 
@@ -330,6 +330,8 @@ class TwoMassObserver:
         self._motor_inv_inertia = 1.0 / float(nominal.J_m)
         self._motor_damping = float(nominal.C_m) / float(nominal.J_m)
         self._contact_gain = self._gain_rows(self._contact_design)
+        self._model = (self._dt, ratio, self._k_d, self._beta_l, self._beta_r, self._load_torque_gain,
+                       self._load_damping, self._motor_inv_inertia, self._motor_damping)
         self._gap_gain = self._gain_rows(self._gap_design) if self._gap_design is not None else None
         self.reset()
 
@@ -409,6 +411,13 @@ class TwoMassObserver:
         """The design for the uncoupled gap, or None unless ``gap_gain=True``."""
         return self._gap_design
 
+    def kernel_constants(self) -> tuple[Any, ...]:
+        """The constants :func:`observer_update` takes after the inputs, then the chain's length:
+        (model, substeps, gain, gap gain, use_gap, push_rod_delay_steps)."""
+        gap = self._gap_gain
+        return (self._model, self._substeps, self._contact_gain, self._contact_gain if gap is None else gap,
+                gap is not None, self._delay_steps)
+
     @property
     def estimate(self) -> tuple[float, float, float, float]:
         """Current estimate (θl rad, θl' rad/s, θm rad, θm' rad/s)."""
@@ -425,7 +434,7 @@ class TwoMassObserver:
     @property
     def delayed_load_angles(self) -> tuple[float, ...]:
         """Estimates of x1(k−1), …, x1(k−n) (rad)."""
-        return self._chain
+        return tuple(self._chain)
 
     # ------------------------------------------------------------------ per-step
     def reset(self, x0: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)) -> None:
@@ -442,7 +451,7 @@ class TwoMassObserver:
             raise ValueError(f"x0 must be 4 finite numbers (rad, rad/s, rad, rad/s), got {x0!r}")
         self._x1, self._x2, self._x3, self._x4 = values
         self._disturbance = 0.0
-        self._chain = (values[0],) * self._delay_steps
+        self._chain = [values[0]] * self._delay_steps
         self._predict_next = False
 
     def update(self, u_prev: float, hall_angle: float, push_rod_angle: float) -> tuple[float, float, float, float]:
@@ -473,96 +482,119 @@ class TwoMassObserver:
             raise ValueError(
                 f"update inputs must be finite, got u_prev={u_prev!r}, hall_angle={hall_angle!r}, "
                 f"push_rod_angle={push_rod_angle!r}")
-        x1 = self._x1
-        x2 = self._x2
-        x3 = self._x3
-        x4 = self._x4
-        disturbance = self._disturbance
-        chain = self._chain
-        if self._predict_next:
-            if chain:
-                chain = (x1,) + chain[:-1]
-            ratio = self._ratio
-            k_d = self._k_d
-            beta_l = self._beta_l
-            beta_r = self._beta_r
-            load_gain = self._load_torque_gain
-            load_damping = self._load_damping
-            motor_gain = self._motor_inv_inertia
-            motor_damping = self._motor_damping
-            # d_m is a random walk: its best prediction is itself, held like the torque.
-            motor_drive = motor_gain * u_prev + disturbance
-            h = self._dt / self._substeps
-            half = 0.5 * h
-            sixth = h / 6.0
-            for _ in range(self._substeps):
-                # Dead-zone torque inlined: a function call per stage would be a quarter of the budget.
-                twist = x3 - ratio * x1
-                torque = k_d * (twist - beta_r) if twist > beta_r else (
-                    k_d * (twist + beta_l) if twist < -beta_l else 0.0)
-                a1 = load_gain * torque - load_damping * x2
-                m1 = motor_drive - motor_gain * torque - motor_damping * x4
-
-                y1 = x1 + half * x2
-                y2 = x2 + half * a1
-                y3 = x3 + half * x4
-                y4 = x4 + half * m1
-                twist = y3 - ratio * y1
-                torque = k_d * (twist - beta_r) if twist > beta_r else (
-                    k_d * (twist + beta_l) if twist < -beta_l else 0.0)
-                a2 = load_gain * torque - load_damping * y2
-                m2 = motor_drive - motor_gain * torque - motor_damping * y4
-
-                z1 = x1 + half * y2
-                z2 = x2 + half * a2
-                z3 = x3 + half * y4
-                z4 = x4 + half * m2
-                twist = z3 - ratio * z1
-                torque = k_d * (twist - beta_r) if twist > beta_r else (
-                    k_d * (twist + beta_l) if twist < -beta_l else 0.0)
-                a3 = load_gain * torque - load_damping * z2
-                m3 = motor_drive - motor_gain * torque - motor_damping * z4
-
-                w1 = x1 + h * z2
-                w2 = x2 + h * a3
-                w3 = x3 + h * z4
-                w4 = x4 + h * m3
-                twist = w3 - ratio * w1
-                torque = k_d * (twist - beta_r) if twist > beta_r else (
-                    k_d * (twist + beta_l) if twist < -beta_l else 0.0)
-                a4 = load_gain * torque - load_damping * w2
-                m4 = motor_drive - motor_gain * torque - motor_damping * w4
-
-                x1 += sixth * (x2 + 2.0 * (y2 + z2) + w2)
-                x2 += sixth * (a1 + 2.0 * (a2 + a3) + a4)
-                x3 += sixth * (x4 + 2.0 * (y4 + z4) + w4)
-                x4 += sixth * (m1 + 2.0 * (m2 + m3) + m4)
+        gap = self._gap_gain
+        x1, x2, x3, x4, self._disturbance = observer_update(
+            self._x1, self._x2, self._x3, self._x4, self._disturbance, self._chain, self._predict_next,
+            u_prev, hall_angle, push_rod_angle, self._model, self._substeps, self._contact_gain,
+            self._contact_gain if gap is None else gap, gap is not None)
         self._predict_next = True
-
-        gain = self._contact_gain
-        if self._gap_gain is not None:
-            twist = x3 - self._ratio * x1
-            if -self._beta_l < twist < self._beta_r:
-                gain = self._gap_gain
-        hall_residual = hall_angle - x3
-        push_residual = push_rod_angle - (chain[-1] if chain else x1)
-        g1, g2, g3, g4, g5 = gain[0], gain[1], gain[2], gain[3], gain[4]
-        x1 += g1[0] * hall_residual + g1[1] * push_residual
-        x2 += g2[0] * hall_residual + g2[1] * push_residual
-        x3 += g3[0] * hall_residual + g3[1] * push_residual
-        x4 += g4[0] * hall_residual + g4[1] * push_residual
-        disturbance += g5[0] * hall_residual + g5[1] * push_residual
-        if chain:
-            if len(chain) == 1:
-                g6 = gain[5]
-                chain = (chain[0] + g6[0] * hall_residual + g6[1] * push_residual,)
-            else:
-                chain = tuple(value + row[0] * hall_residual + row[1] * push_residual
-                              for value, row in zip(chain, gain[5:]))
-        self._chain = chain
-        self._disturbance = disturbance
         self._x1 = x1
         self._x2 = x2
         self._x3 = x3
         self._x4 = x4
         return (x1, x2, x3, x4)
+
+
+def observer_update(x1: float, x2: float, x3: float, x4: float, disturbance: float, chain, predict: bool,
+                    u_prev: float, hall_angle: float, push_rod_angle: float, model: tuple[float, ...],
+                    substeps: int, gain: tuple[tuple[float, float], ...], gap_gain: tuple[tuple[float, float], ...],
+                    use_gap: bool) -> tuple[float, float, float, float, float]:
+    """One step of :class:`TwoMassObserver`: predict over the last period with ``u_prev`` held, correct.
+
+    Written once for the observer (``chain`` a list) and the compiled batch engine
+    (:mod:`ehb_hil.core.batch`, ``chain`` a numpy array): plain floats and tuples.
+
+    Parameters
+    ----------
+    x1, x2, x3, x4, disturbance : float
+        The estimate before the step (rad, rad/s, rad, rad/s) and d_m (rad/s²).
+    chain : list or array of float
+        The delayed load angles x1(k−1), …, x1(k−n) (rad); updated in place.
+    predict : bool
+        False for the first step after a reset (correct only).
+    u_prev, hall_angle, push_rod_angle : float
+        The torque held over the last period (N·m) and the two measurements (rad).
+    model : tuple
+        (dt, i, k_d, β_l, β_r, i/J_l, C_l/J_l, 1/J_m, C_m/J_m) of the nominal plant.
+    substeps : int
+        RK4 sub-steps of the prediction.
+    gain, gap_gain : tuple of (float, float)
+        Steady-state gain rows (x1..x4, d_m, then the chain) in contact and in the gap.
+    use_gap : bool
+        Whether the gap gain applies inside the dead zone.
+
+    Returns
+    -------
+    tuple of 5 float
+        The corrected estimate and d_m.
+    """
+    n = len(chain)
+    if predict:
+        for i in range(n - 1, 0, -1):
+            chain[i] = chain[i - 1]
+        if n:
+            chain[0] = x1
+        dt, ratio, k_d, beta_l, beta_r, load_gain, load_damping, motor_gain, motor_damping = model
+        # d_m is a random walk: its best prediction is itself, held like the torque.
+        motor_drive = motor_gain * u_prev + disturbance
+        h = dt / substeps
+        half = 0.5 * h
+        sixth = h / 6.0
+        for _ in range(substeps):
+            # Dead-zone torque inlined: a function call per stage would be a quarter of the budget.
+            twist = x3 - ratio * x1
+            torque = k_d * (twist - beta_r) if twist > beta_r else (
+                k_d * (twist + beta_l) if twist < -beta_l else 0.0)
+            a1 = load_gain * torque - load_damping * x2
+            m1 = motor_drive - motor_gain * torque - motor_damping * x4
+
+            y1 = x1 + half * x2
+            y2 = x2 + half * a1
+            y3 = x3 + half * x4
+            y4 = x4 + half * m1
+            twist = y3 - ratio * y1
+            torque = k_d * (twist - beta_r) if twist > beta_r else (
+                k_d * (twist + beta_l) if twist < -beta_l else 0.0)
+            a2 = load_gain * torque - load_damping * y2
+            m2 = motor_drive - motor_gain * torque - motor_damping * y4
+
+            z1 = x1 + half * y2
+            z2 = x2 + half * a2
+            z3 = x3 + half * y4
+            z4 = x4 + half * m2
+            twist = z3 - ratio * z1
+            torque = k_d * (twist - beta_r) if twist > beta_r else (
+                k_d * (twist + beta_l) if twist < -beta_l else 0.0)
+            a3 = load_gain * torque - load_damping * z2
+            m3 = motor_drive - motor_gain * torque - motor_damping * z4
+
+            w1 = x1 + h * z2
+            w2 = x2 + h * a3
+            w3 = x3 + h * z4
+            w4 = x4 + h * m3
+            twist = w3 - ratio * w1
+            torque = k_d * (twist - beta_r) if twist > beta_r else (
+                k_d * (twist + beta_l) if twist < -beta_l else 0.0)
+            a4 = load_gain * torque - load_damping * w2
+            m4 = motor_drive - motor_gain * torque - motor_damping * w4
+
+            x1 += sixth * (x2 + 2.0 * (y2 + z2) + w2)
+            x2 += sixth * (a1 + 2.0 * (a2 + a3) + a4)
+            x3 += sixth * (x4 + 2.0 * (y4 + z4) + w4)
+            x4 += sixth * (m1 + 2.0 * (m2 + m3) + m4)
+
+    rows = gain
+    if use_gap:
+        twist = x3 - model[1] * x1
+        if -model[3] < twist < model[4]:
+            rows = gap_gain
+    hall_residual = hall_angle - x3
+    push_residual = push_rod_angle - (chain[n - 1] if n else x1)
+    x1 += rows[0][0] * hall_residual + rows[0][1] * push_residual
+    x2 += rows[1][0] * hall_residual + rows[1][1] * push_residual
+    x3 += rows[2][0] * hall_residual + rows[2][1] * push_residual
+    x4 += rows[3][0] * hall_residual + rows[3][1] * push_residual
+    disturbance += rows[4][0] * hall_residual + rows[4][1] * push_residual
+    for i in range(n):
+        chain[i] = chain[i] + rows[5 + i][0] * hall_residual + rows[5 + i][1] * push_residual
+    return x1, x2, x3, x4, disturbance

@@ -21,7 +21,7 @@ from ehb_hil.core.plant import Plant
 from ehb_hil.core.reference import ReferenceTable
 from ehb_hil.core.sensors import HallSensor, PwmPushRodSensor, push_rod_to_angle
 
-__all__ = ["Rig", "RunRecord", "run_closed_loop"]
+__all__ = ["Rig", "RunRecord", "run_closed_loop", "run_metrics"]
 
 
 @dataclass
@@ -80,14 +80,22 @@ class RunRecord:
 
     def metrics(self, **options) -> dict[str, dict[str, float | bool | None]]:
         """The run metrics for the true x1 and for the x1 the rig measures (push rod)."""
-        result = {}
-        for key, x1 in (("true", self.x[:, 0]), ("measured", self.x1_measured)):
-            m = compute_metrics(self.t, x1, self.xd[:, 0], self.r, self.u,
-                                profile_start=self.profile_start, **options)
-            if self.stopped_early:
-                m["diverged"] = True
-            result[key] = m
-        return result
+        return run_metrics(self.t, self.x[:, 0], self.x1_measured, self.xd[:, 0], self.r, self.u,
+                           profile_start=self.profile_start, stopped_early=self.stopped_early, **options)
+
+
+def run_metrics(t: NDArray[np.float64], x1: NDArray[np.float64], x1_measured: NDArray[np.float64],
+                x_d: NDArray[np.float64], r: NDArray[np.float64], u: NDArray[np.float64], *,
+                profile_start: float, stopped_early: bool, **options) -> dict[str, dict[str, float | bool | None]]:
+    """:func:`~ehb_hil.core.metrics.compute_metrics` of a run's true x1 (``"true"``) and measured x1
+    (``"measured"``); a run stopped early counts as diverged."""
+    result = {}
+    for key, angle in (("true", x1), ("measured", x1_measured)):
+        m = compute_metrics(t, angle, x_d, r, u, profile_start=profile_start, **options)
+        if stopped_early:
+            m["diverged"] = True
+        result[key] = m
+    return result
 
 
 def run_closed_loop(rig: Rig, *, divergence_angle: float = 1.0e3) -> RunRecord:

@@ -29,6 +29,8 @@ __all__ = [
     "make_disturbance",
     "dynamics",
     "total_energy",
+    "rk4_held_torque",
+    "rk4_held_torque_sinusoidal",
     "Plant",
 ]
 
@@ -324,6 +326,163 @@ def total_energy(x: Sequence[float], params: PlantParams) -> float:
     )
 
 
+def rk4_held_torque(x1: float, x2: float, x3: float, x4: float, drive: float, h: float, n: int,
+                    ratio: float, beta_l: float, beta_r: float, c1: float, c2: float, kl: float, c4: float,
+                    km: float) -> State:
+    """n RK4 sub-steps of h (s) of eq. 1 with the torque held, no time forcing: the plant's hot loop.
+
+    Plain floats only, so that :class:`Plant` runs it as Python and the batch engine
+    (:mod:`ehb_hil.core.batch`) compiles this very function with numba. ``drive`` is u/J_m (rad/s²);
+    the coefficients are per unit inertia (:meth:`Plant.kernel`), a proportional disturbance folded in.
+
+    Returns
+    -------
+    tuple of 4 float
+        The state after n·h (rad, rad/s, rad, rad/s).
+    """
+    # RK4 unrolled over plain floats, dead zone and eq. 1 inlined. x1' = x2 and x3' = x4, so those
+    # stage derivatives are the stage velocities themselves.
+    neg_beta_l = -beta_l
+    h2 = 0.5 * h
+    h6 = h / 6.0
+    for _ in range(n):
+        th = x3 - ratio * x1
+        if th >= beta_r:
+            pen = th - beta_r
+        elif th <= neg_beta_l:
+            pen = th + beta_l
+        else:
+            pen = 0.0
+        a2 = kl * pen - c2 * x2 - c1 * x1
+        a4 = drive - km * pen - c4 * x4
+
+        y1 = x1 + h2 * x2
+        y2 = x2 + h2 * a2
+        y3 = x3 + h2 * x4
+        y4 = x4 + h2 * a4
+        th = y3 - ratio * y1
+        if th >= beta_r:
+            pen = th - beta_r
+        elif th <= neg_beta_l:
+            pen = th + beta_l
+        else:
+            pen = 0.0
+        b2 = kl * pen - c2 * y2 - c1 * y1
+        b4 = drive - km * pen - c4 * y4
+
+        z1 = x1 + h2 * y2
+        z2 = x2 + h2 * b2
+        z3 = x3 + h2 * y4
+        z4 = x4 + h2 * b4
+        th = z3 - ratio * z1
+        if th >= beta_r:
+            pen = th - beta_r
+        elif th <= neg_beta_l:
+            pen = th + beta_l
+        else:
+            pen = 0.0
+        e2 = kl * pen - c2 * z2 - c1 * z1
+        e4 = drive - km * pen - c4 * z4
+
+        w1 = x1 + h * z2
+        w2 = x2 + h * e2
+        w3 = x3 + h * z4
+        w4 = x4 + h * e4
+        th = w3 - ratio * w1
+        if th >= beta_r:
+            pen = th - beta_r
+        elif th <= neg_beta_l:
+            pen = th + beta_l
+        else:
+            pen = 0.0
+        f2 = kl * pen - c2 * w2 - c1 * w1
+        f4 = drive - km * pen - c4 * w4
+
+        x1 += h6 * (x2 + 2.0 * (y2 + z2) + w2)
+        x2 += h6 * (a2 + 2.0 * (b2 + e2) + f2)
+        x3 += h6 * (x4 + 2.0 * (y4 + z4) + w4)
+        x4 += h6 * (a4 + 2.0 * (b4 + e4) + f4)
+    return x1, x2, x3, x4
+
+
+def rk4_held_torque_sinusoidal(x1: float, x2: float, x3: float, x4: float, drive: float, h: float, n: int,
+                               t0: float, ratio: float, beta_l: float, beta_r: float, c2: float, kl: float,
+                               c4: float, km: float, fl: float, fm: float, omega: float) -> State:
+    """As :func:`rk4_held_torque` from time t0 (s) with the sinusoidal disturbance's forcing:
+    fl·sin(ω·t) on the load, fm·sin(ω·t) on the motor (rad/s², per unit inertia).
+
+    sin is evaluated once per distinct stage time (start, midpoint, end), and the end value is
+    reused as the next sub-step's start.
+    """
+    sin = math.sin
+    neg_beta_l = -beta_l
+    h2 = 0.5 * h
+    h6 = h / 6.0
+    s_start = sin(omega * t0)
+    for k in range(n):
+        tk = t0 + k * h
+        s_mid = sin(omega * (tk + h2))
+        s_end = sin(omega * (tk + h))
+
+        th = x3 - ratio * x1
+        if th >= beta_r:
+            pen = th - beta_r
+        elif th <= neg_beta_l:
+            pen = th + beta_l
+        else:
+            pen = 0.0
+        a2 = kl * pen - c2 * x2 + fl * s_start
+        a4 = drive - km * pen - c4 * x4 + fm * s_start
+
+        y1 = x1 + h2 * x2
+        y2 = x2 + h2 * a2
+        y3 = x3 + h2 * x4
+        y4 = x4 + h2 * a4
+        th = y3 - ratio * y1
+        if th >= beta_r:
+            pen = th - beta_r
+        elif th <= neg_beta_l:
+            pen = th + beta_l
+        else:
+            pen = 0.0
+        b2 = kl * pen - c2 * y2 + fl * s_mid
+        b4 = drive - km * pen - c4 * y4 + fm * s_mid
+
+        z1 = x1 + h2 * y2
+        z2 = x2 + h2 * b2
+        z3 = x3 + h2 * y4
+        z4 = x4 + h2 * b4
+        th = z3 - ratio * z1
+        if th >= beta_r:
+            pen = th - beta_r
+        elif th <= neg_beta_l:
+            pen = th + beta_l
+        else:
+            pen = 0.0
+        e2 = kl * pen - c2 * z2 + fl * s_mid
+        e4 = drive - km * pen - c4 * z4 + fm * s_mid
+
+        w1 = x1 + h * z2
+        w2 = x2 + h * e2
+        w3 = x3 + h * z4
+        w4 = x4 + h * e4
+        th = w3 - ratio * w1
+        if th >= beta_r:
+            pen = th - beta_r
+        elif th <= neg_beta_l:
+            pen = th + beta_l
+        else:
+            pen = 0.0
+        f2 = kl * pen - c2 * w2 + fl * s_end
+        f4 = drive - km * pen - c4 * w4 + fm * s_end
+
+        x1 += h6 * (x2 + 2.0 * (y2 + z2) + w2)
+        x2 += h6 * (a2 + 2.0 * (b2 + e2) + f2)
+        x3 += h6 * (x4 + 2.0 * (y4 + z4) + w4)
+        x4 += h6 * (a4 + 2.0 * (b4 + e4) + f4)
+        s_start = s_end
+    return x1, x2, x3, x4
+
 
 class Plant:
     """The rig's mechanics, advanced with the motor torque held over each control period.
@@ -409,6 +568,11 @@ class Plant:
         self._k_motor = p.k_d / p.J_m
         self._inv_jl = 1.0 / p.J_l
         self._inv_jm = 1.0 / p.J_m
+        self._autonomous_coefficients = (p.gear_ratio, p.beta_l, p.beta_r, self._c_x1_load, self._c_x2_load,
+                                         self._k_load, self._c_x4_motor, self._k_motor)
+        self._sinusoidal_coefficients = (p.gear_ratio, p.beta_l, p.beta_r, self._c_x2_load, self._k_load,
+                                         self._c_x4_motor, self._k_motor, self._sin_load, self._sin_motor,
+                                         self._sin_omega)
 
     # -- state --------------------------------------------------------------------------------
 
@@ -516,167 +680,31 @@ class Plant:
         self._advance(u, dt / n, n)
         self._t += dt
 
+    def kernel(self) -> tuple[str, tuple[float, ...]] | None:
+        """The hot loop this plant runs and its coefficients, for a compiled batch of runs.
+
+        Returns
+        -------
+        (name, coefficients) or None
+            ``("autonomous", (ratio, beta_l, beta_r, c1, c2, kl, c4, km, 1/J_m))`` for
+            :func:`rk4_held_torque`, ``("sinusoidal", (ratio, beta_l, beta_r, c2, kl, c4, km, fl, fm,
+            ω, 1/J_m))`` for :func:`rk4_held_torque_sinusoidal`; None for a disturbance model of
+            another type (it runs Python code per stage).
+        """
+        if self._advance == self._advance_autonomous:
+            return "autonomous", self._autonomous_coefficients + (self._inv_jm,)
+        if self._advance == self._advance_sinusoidal:
+            return "sinusoidal", self._sinusoidal_coefficients + (self._inv_jm,)
+        return None
+
     def _advance_autonomous(self, u: float, h: float, n: int) -> None:
-        # The hot loop: RK4 unrolled over plain floats, dead zone and eq. 1 inlined. x1' = x2 and
-        # x3' = x4, so those stage derivatives are the stage velocities themselves.
-        p = self._params
-        ratio = p.gear_ratio
-        beta_l = p.beta_l
-        beta_r = p.beta_r
-        neg_beta_l = -beta_l
-        c1 = self._c_x1_load
-        c2 = self._c_x2_load
-        kl = self._k_load
-        c4 = self._c_x4_motor
-        km = self._k_motor
-        drive = u * self._inv_jm
-        h2 = 0.5 * h
-        h6 = h / 6.0
-        x1, x2, x3, x4 = self._x1, self._x2, self._x3, self._x4
-        for _ in range(n):
-            th = x3 - ratio * x1
-            if th >= beta_r:
-                pen = th - beta_r
-            elif th <= neg_beta_l:
-                pen = th + beta_l
-            else:
-                pen = 0.0
-            a2 = kl * pen - c2 * x2 - c1 * x1
-            a4 = drive - km * pen - c4 * x4
-
-            y1 = x1 + h2 * x2
-            y2 = x2 + h2 * a2
-            y3 = x3 + h2 * x4
-            y4 = x4 + h2 * a4
-            th = y3 - ratio * y1
-            if th >= beta_r:
-                pen = th - beta_r
-            elif th <= neg_beta_l:
-                pen = th + beta_l
-            else:
-                pen = 0.0
-            b2 = kl * pen - c2 * y2 - c1 * y1
-            b4 = drive - km * pen - c4 * y4
-
-            z1 = x1 + h2 * y2
-            z2 = x2 + h2 * b2
-            z3 = x3 + h2 * y4
-            z4 = x4 + h2 * b4
-            th = z3 - ratio * z1
-            if th >= beta_r:
-                pen = th - beta_r
-            elif th <= neg_beta_l:
-                pen = th + beta_l
-            else:
-                pen = 0.0
-            e2 = kl * pen - c2 * z2 - c1 * z1
-            e4 = drive - km * pen - c4 * z4
-
-            w1 = x1 + h * z2
-            w2 = x2 + h * e2
-            w3 = x3 + h * z4
-            w4 = x4 + h * e4
-            th = w3 - ratio * w1
-            if th >= beta_r:
-                pen = th - beta_r
-            elif th <= neg_beta_l:
-                pen = th + beta_l
-            else:
-                pen = 0.0
-            f2 = kl * pen - c2 * w2 - c1 * w1
-            f4 = drive - km * pen - c4 * w4
-
-            x1 += h6 * (x2 + 2.0 * (y2 + z2) + w2)
-            x2 += h6 * (a2 + 2.0 * (b2 + e2) + f2)
-            x3 += h6 * (x4 + 2.0 * (y4 + z4) + w4)
-            x4 += h6 * (a4 + 2.0 * (b4 + e4) + f4)
-        self._x1, self._x2, self._x3, self._x4 = x1, x2, x3, x4
+        self._x1, self._x2, self._x3, self._x4 = rk4_held_torque(
+            self._x1, self._x2, self._x3, self._x4, u * self._inv_jm, h, n, *self._autonomous_coefficients)
 
     def _advance_sinusoidal(self, u: float, h: float, n: int) -> None:
-        # As _advance_autonomous plus time forcing; sin is evaluated once per distinct stage time
-        # (start, midpoint, end) and the end value is reused as the next sub-step's start.
-        p = self._params
-        ratio = p.gear_ratio
-        beta_l = p.beta_l
-        beta_r = p.beta_r
-        neg_beta_l = -beta_l
-        c2 = self._c_x2_load
-        kl = self._k_load
-        c4 = self._c_x4_motor
-        km = self._k_motor
-        fl = self._sin_load
-        fm = self._sin_motor
-        omega = self._sin_omega
-        sin = math.sin
-        drive = u * self._inv_jm
-        h2 = 0.5 * h
-        h6 = h / 6.0
-        t0 = self._t
-        x1, x2, x3, x4 = self._x1, self._x2, self._x3, self._x4
-        s_start = sin(omega * t0)
-        for k in range(n):
-            tk = t0 + k * h
-            s_mid = sin(omega * (tk + h2))
-            s_end = sin(omega * (tk + h))
-
-            th = x3 - ratio * x1
-            if th >= beta_r:
-                pen = th - beta_r
-            elif th <= neg_beta_l:
-                pen = th + beta_l
-            else:
-                pen = 0.0
-            a2 = kl * pen - c2 * x2 + fl * s_start
-            a4 = drive - km * pen - c4 * x4 + fm * s_start
-
-            y1 = x1 + h2 * x2
-            y2 = x2 + h2 * a2
-            y3 = x3 + h2 * x4
-            y4 = x4 + h2 * a4
-            th = y3 - ratio * y1
-            if th >= beta_r:
-                pen = th - beta_r
-            elif th <= neg_beta_l:
-                pen = th + beta_l
-            else:
-                pen = 0.0
-            b2 = kl * pen - c2 * y2 + fl * s_mid
-            b4 = drive - km * pen - c4 * y4 + fm * s_mid
-
-            z1 = x1 + h2 * y2
-            z2 = x2 + h2 * b2
-            z3 = x3 + h2 * y4
-            z4 = x4 + h2 * b4
-            th = z3 - ratio * z1
-            if th >= beta_r:
-                pen = th - beta_r
-            elif th <= neg_beta_l:
-                pen = th + beta_l
-            else:
-                pen = 0.0
-            e2 = kl * pen - c2 * z2 + fl * s_mid
-            e4 = drive - km * pen - c4 * z4 + fm * s_mid
-
-            w1 = x1 + h * z2
-            w2 = x2 + h * e2
-            w3 = x3 + h * z4
-            w4 = x4 + h * e4
-            th = w3 - ratio * w1
-            if th >= beta_r:
-                pen = th - beta_r
-            elif th <= neg_beta_l:
-                pen = th + beta_l
-            else:
-                pen = 0.0
-            f2 = kl * pen - c2 * w2 + fl * s_end
-            f4 = drive - km * pen - c4 * w4 + fm * s_end
-
-            x1 += h6 * (x2 + 2.0 * (y2 + z2) + w2)
-            x2 += h6 * (a2 + 2.0 * (b2 + e2) + f2)
-            x3 += h6 * (x4 + 2.0 * (y4 + z4) + w4)
-            x4 += h6 * (a4 + 2.0 * (b4 + e4) + f4)
-            s_start = s_end
-        self._x1, self._x2, self._x3, self._x4 = x1, x2, x3, x4
+        self._x1, self._x2, self._x3, self._x4 = rk4_held_torque_sinusoidal(
+            self._x1, self._x2, self._x3, self._x4, u * self._inv_jm, h, n, self._t,
+            *self._sinusoidal_coefficients)
 
     def _advance_generic(self, u: float, h: float, n: int) -> None:
         # Any object with torques(): slower (four calls per sub-step) but exact to the model.

@@ -8,7 +8,6 @@ sensor's PWM duty cycle, quantised, noisy and one PWM period late.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,10 +18,15 @@ from ehb_hil.core.checks import require_positive as _positive
 
 __all__ = [
     "HallSensor",
+    "hall_measure",
     "PushRodReading",
     "PwmPushRodSensor",
     "angle_to_push_rod",
     "push_rod_to_angle",
+    "displacement_to_angle",
+    "push_rod_displacement",
+    "push_rod_initial_state",
+    "push_rod_measure",
 ]
 
 _TWO_PI = 2.0 * math.pi
@@ -66,7 +70,11 @@ def push_rod_to_angle(y: float, lead: float = 0.005) -> float:
     float or numpy.ndarray
         x1 (rad).
     """
-    lead = _positive("lead", lead, "m")
+    return displacement_to_angle(y, _positive("lead", lead, "m"))
+
+
+def displacement_to_angle(y: float, lead: float) -> float:
+    """:func:`push_rod_to_angle` without the check of ``lead`` (the batch engine compiles it)."""
     return y * (_TWO_PI / lead)
 
 
@@ -92,6 +100,7 @@ class HallSensor:
         self._resolution = _TWO_PI / (6 * self._pole_pairs)
         self._per_resolution = 1.0 / self._resolution
         self._first_centre = self._offset + 0.5 * self._resolution
+        self._kernel = self.kernel_constants()
 
     @property
     def pole_pairs(self) -> int:
@@ -112,9 +121,20 @@ class HallSensor:
         """Index of the sector holding theta_m (rad); sector k spans [offset + k·res, offset + (k+1)·res)."""
         return math.floor((theta_m - self._offset) * self._per_resolution)
 
+    def kernel_constants(self) -> tuple[float, float, float, float]:
+        """The constants of :func:`hall_measure` for this sensor (rad, 1/rad, rad, rad)."""
+        return (self._offset, self._per_resolution, self._resolution, self._first_centre)
+
     def measure(self, theta_m: float) -> float:
         """Centre of the sector holding theta_m (rad)."""
-        return self._first_centre + math.floor((theta_m - self._offset) * self._per_resolution) * self._resolution
+        return hall_measure(theta_m, self._kernel)
+
+
+def hall_measure(theta_m: float, constants: tuple[float, float, float, float]) -> float:
+    """Centre of the Hall sector holding theta_m (rad); ``constants`` from
+    :meth:`HallSensor.kernel_constants` (also compiled by the batch engine, :mod:`ehb_hil.core.batch`)."""
+    offset, per_resolution, resolution, first_centre = constants
+    return first_centre + math.floor((theta_m - offset) * per_resolution) * resolution
 
 
 @dataclass(frozen=True, slots=True)
@@ -196,6 +216,8 @@ class PwmPushRodSensor:
         self._levels = (1 << self._bits) - 1
         self._resolution = self._span / self._levels
         self._metres_per_rad = self._lead / _TWO_PI
+        self._kernel = (self._pwm_frequency, float(self._delay_periods), self._metres_per_rad, self._range_min,
+                        self._span, float(self._levels), self._noise_std, self._resolution)
         self.reset()
 
     @property
@@ -250,42 +272,36 @@ class PwmPushRodSensor:
         """Forget all captures and restart the noise generators from their seed."""
         self._rng = np.random.Generator(np.random.PCG64(self._seed_sequence))
         self._burst_rng = np.random.Generator(np.random.PCG64(self._burst_sequence))
-        self._noise_block: list[float] = []
-        self._noise_index = 0
-        # The reading returned is always the oldest kept capture, so the buffer holds delay + 1.
-        self._captures: deque[PushRodReading] = deque(maxlen=self._delay_periods + 1)
-        self._next_period: int | None = None
-        self._held_x1 = 0.0
-        self._last_t = -math.inf
+        # Noise drawn ahead in blocks (one stream: a block's values follow the previous block's).
+        self._noise_values: list[float] = []
+        self._burst_values: list[float] = []
+        # push_rod_measure's state and its ring of the last delay + 1 captures (codes, periods).
+        self._state = push_rod_initial_state()
+        self._codes = [0.0] * (self._delay_periods + 1)
+        self._periods = [0.0] * (self._delay_periods + 1)
 
-    def _noise(self) -> float:
+    def kernel_constants(self) -> tuple[float, ...]:
+        """The constants of :func:`push_rod_measure` for this sensor: (PWM frequency Hz, delay periods,
+        m/rad, range_min m, span m, codes, noise std m, resolution m)."""
+        return self._kernel
+
+    def noise_sequence(self, count: int) -> np.ndarray:
+        """The first ``count`` values of the displacement noise after a reset (m), in capture order."""
+        rng = np.random.Generator(np.random.PCG64(self._seed_sequence))
         if self._noise_std == 0.0:
-            return 0.0
-        if self._noise_index >= len(self._noise_block):
-            self._noise_block = (self._noise_std * self._rng.standard_normal(_NOISE_BLOCK)).tolist()
-            self._noise_index = 0
-        value = self._noise_block[self._noise_index]
-        self._noise_index += 1
-        return value
+            return np.zeros(0)
+        blocks = -(-count // _NOISE_BLOCK)
+        return np.concatenate([self._noise_std * rng.standard_normal(_NOISE_BLOCK) for _ in range(blocks)]
+                              or [np.zeros(0)])[:count]
 
-    def _capture(self, period: int, x1: float) -> None:
-        displacement = x1 * self._metres_per_rad + self._noise()
-        if self._extra_noise_std > 0.0:
-            displacement += self._extra_noise_std * self._burst_rng.standard_normal()
-        duty = (displacement - self._range_min) / self._span
-        if duty <= 0.0:
-            code = 0
-        elif duty >= 1.0:
-            code = self._levels
-        else:
-            code = int(duty * self._levels + 0.5)
-        self._captures.append(
-            PushRodReading(
-                displacement=self._range_min + code * self._resolution,
-                duty=code / self._levels,
-                capture_time=period / self._pwm_frequency,
-            )
-        )
+    def _draw_ahead(self) -> None:
+        # A call captures at most delay + 1 periods: keep that many values ahead of the cursor.
+        need = self._delay_periods + 1
+        state = self._state
+        if self._noise_std != 0.0 and len(self._noise_values) - int(state[_NOISE_INDEX]) < need:
+            self._noise_values.extend((self._noise_std * self._rng.standard_normal(_NOISE_BLOCK)).tolist())
+        if self._extra_noise_std > 0.0 and len(self._burst_values) - int(state[_BURST_INDEX]) < need:
+            self._burst_values.extend(self._burst_rng.standard_normal(_NOISE_BLOCK).tolist())
 
     def measure(self, t: float, x1: float) -> PushRodReading:
         """Read the sensor at time t (s) while the driven gear is at x1 (rad).
@@ -307,28 +323,124 @@ class PwmPushRodSensor:
         ValueError
             t earlier than the previous call's.
         """
-        if t < self._last_t:
-            raise ValueError(f"t must be non-decreasing (s), got {t!r} after {self._last_t!r}")
-        self._last_t = t
-        periods = t * self._pwm_frequency
-        current = math.floor(periods + _BOUNDARY_TOLERANCE)
-        if current == self._next_period and periods - current <= _BOUNDARY_TOLERANCE:
-            self._capture(current, x1)
-            self._next_period = current + 1
-        elif self._next_period is None or current >= self._next_period:
-            self._catch_up(current, periods - current <= _BOUNDARY_TOLERANCE, x1)
-        self._held_x1 = x1
-        return self._captures[0]
+        state = self._state
+        if t < state[_LAST_T]:
+            raise ValueError(f"t must be non-decreasing (s), got {t!r} after {state[_LAST_T]!r}")
+        self._draw_ahead()
+        code, period = push_rod_measure(t, x1, state, self._codes, self._periods, self._noise_values,
+                                        self._burst_values, self._extra_noise_std, self._kernel)
+        return PushRodReading(displacement=push_rod_displacement(code, self._kernel),
+                              duty=code / self._levels, capture_time=period / self._pwm_frequency)
 
-    def _catch_up(self, current: int, on_boundary: bool, x1: float) -> None:
-        # The first call, a call inside a period, or one after skipped periods: those periods see
-        # the held x1; only the last delay + 1 are kept, so older ones need not be made.
-        next_period = self._next_period
-        if next_period is None:
-            next_period = current
-            self._held_x1 = x1
-        held = self._held_x1
-        for period in range(max(next_period, current - self._delay_periods), current):
-            self._capture(period, held)
-        self._capture(current, x1 if on_boundary else held)
-        self._next_period = current + 1
+
+# push_rod_measure's state vector: the next period to capture (valid once HAS_NEXT is 1), the x1 held
+# since the last call (rad), the last call's t (s), the ring's oldest entry and fill, the noise cursors.
+_NEXT, _HAS_NEXT, _HELD_X1, _LAST_T, _HEAD, _COUNT, _NOISE_INDEX, _BURST_INDEX = range(8)
+
+
+def push_rod_initial_state() -> list[float]:
+    """The state of :func:`push_rod_measure` of a sensor that has made no capture."""
+    return [0.0, 0.0, 0.0, -math.inf, 0.0, 0.0, 0.0, 0.0]
+
+
+def _push_rod_capture(period: float, x1: float, state, codes, periods, noise, burst, extra_std: float,
+                      constants: tuple[float, ...]) -> None:
+    """Quantise one capture (x1 in rad plus noise, as a PWM code) into the ring of the last ones."""
+    metres_per_rad, range_min, span, levels, noise_std = (constants[2], constants[3], constants[4],
+                                                          constants[5], constants[6])
+    displacement = x1 * metres_per_rad
+    if noise_std != 0.0:
+        i = int(state[_NOISE_INDEX])
+        displacement += noise[i]
+        state[_NOISE_INDEX] = i + 1
+    if extra_std > 0.0:
+        i = int(state[_BURST_INDEX])
+        displacement += extra_std * burst[i]
+        state[_BURST_INDEX] = i + 1
+    duty = (displacement - range_min) / span
+    if duty <= 0.0:
+        code = 0.0
+    elif duty >= 1.0:
+        code = levels
+    else:
+        code = float(int(duty * levels + 0.5))
+    size = len(codes)
+    head, count = int(state[_HEAD]), int(state[_COUNT])
+    if count < size:
+        slot = (head + count) % size
+        state[_COUNT] = count + 1
+    else:  # full: the newest overwrites the oldest
+        slot = head
+        state[_HEAD] = (head + 1) % size
+    codes[slot] = code
+    periods[slot] = period
+
+
+def push_rod_displacement(code: float, constants: tuple[float, ...]) -> float:
+    """The displacement (m) a PWM code decodes to (``constants``: :meth:`PwmPushRodSensor.kernel_constants`)."""
+    return constants[3] + code * constants[7]
+
+
+def push_rod_measure(t: float, x1: float, state, codes, periods, noise, burst, extra_std: float,
+                     constants: tuple[float, ...]) -> tuple[float, float]:
+    """One read of the PWM push rod: the captures due by t, and the reading available at t.
+
+    Written once for :class:`PwmPushRodSensor` (Python lists) and the compiled batch engine
+    (:mod:`ehb_hil.core.batch`, numpy arrays): plain floats, indexable state, no objects.
+
+    Parameters
+    ----------
+    t : float
+        Call time (s), not earlier than the previous call's.
+    x1 : float
+        Driven-gear angle now (rad).
+    state : list or array of 8 float
+        See :func:`push_rod_initial_state`; updated in place.
+    codes, periods : list or array of delay + 1 float
+        The ring of the last captures: PWM code and period index; updated in place.
+    noise, burst : sequence of float
+        The displacement noise (m) and the noise burst's unit normals, in capture order, far enough
+        ahead of the cursors in ``state`` (a call captures at most delay + 1 periods).
+    extra_std : float
+        The noise burst's standard deviation (m), 0 for none.
+    constants : tuple
+        :meth:`PwmPushRodSensor.kernel_constants`.
+
+    Returns
+    -------
+    (code, period) : float, float
+        The decoded PWM code of the capture made ``delay_periods`` periods before t's period (the
+        oldest kept), and that capture's period index.
+
+    Notes
+    -----
+    A call on a period boundary captures that period with its own x1; the first call, a call inside a
+    period or one after skipped periods captures them with the x1 held since the previous call (only
+    the last delay + 1 are kept, so older ones are not made).
+    """
+    frequency, delay = constants[0], constants[1]
+    state[_LAST_T] = t
+    cycles = t * frequency
+    current = math.floor(cycles + _BOUNDARY_TOLERANCE)
+    on_boundary = cycles - current <= _BOUNDARY_TOLERANCE
+    has_next = state[_HAS_NEXT] != 0.0
+    if has_next and current == state[_NEXT] and on_boundary:
+        _push_rod_capture(float(current), x1, state, codes, periods, noise, burst, extra_std, constants)
+        state[_NEXT] = current + 1.0
+    elif not has_next or current >= state[_NEXT]:
+        if not has_next:
+            state[_NEXT] = float(current)
+            state[_HAS_NEXT] = 1.0
+            state[_HELD_X1] = x1
+        held = state[_HELD_X1]
+        first = max(state[_NEXT], current - delay)
+        period = first
+        while period < current:
+            _push_rod_capture(period, held, state, codes, periods, noise, burst, extra_std, constants)
+            period += 1.0
+        _push_rod_capture(float(current), x1 if on_boundary else held, state, codes, periods, noise, burst,
+                          extra_std, constants)
+        state[_NEXT] = current + 1.0
+    state[_HELD_X1] = x1
+    oldest = int(state[_HEAD])
+    return codes[oldest], periods[oldest]

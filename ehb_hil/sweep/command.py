@@ -25,7 +25,7 @@ from ehb_hil.cliargs import OneLineParser, parse_or_exit
 from ehb_hil.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from ehb_hil.sweep import SweepError
 from ehb_hil.sweep.engines import ENGINES, Batch, make_engine
-from ehb_hil.sweep.evaluate import main_metric, trace
+from ehb_hil.sweep.evaluate import RUNNERS, main_metric, trace
 from ehb_hil.sweep.figures import draw_figures
 from ehb_hil.sweep.plan import overrides_of, plan_runs
 from ehb_hil.sweep.progress import RunProgress
@@ -50,6 +50,9 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--scheduler", metavar="ADDRESS", help="with --engine dask: the scheduler of a running cluster, "
                    "e.g. tcp://HOST:8786 (default: a LocalCluster of --workers processes)")
     p.add_argument("--workers", type=int, metavar="N", help="worker processes (default: one per core)")
+    p.add_argument("--runner", choices=tuple(RUNNERS), default="batch",
+                   help="batch: the compiled batch engine, runs with plant faults offline (default); "
+                        "offline: every run through the offline runner")
     p.add_argument("--confirm", type=int, default=0, metavar="K",
                    help="run the K worst runs again as a campaign on the ROS 2 rig in lockstep (DIR/confirm/)")
     p.add_argument("--force", action="store_true", help="replace a non-empty --out directory")
@@ -65,7 +68,7 @@ def _prepare(args: argparse.Namespace) -> tuple[SweepSpec, list[Any], Any, Path]
         raise SweepError(f"--confirm: expected an integer >= 0, got {args.confirm}")
     spec = load_spec(args.spec)
     plans = plan_runs(spec)
-    engine = make_engine(args.engine, workers=args.workers, scheduler=args.scheduler)
+    engine = make_engine(args.engine, workers=args.workers, scheduler=args.scheduler, runner=args.runner)
     # The campaign's output conventions (default name, refusal of a non-empty directory); importing the
     # runner loads no rclpy (test_architecture), and this runs in the main process only.
     from ehb_hil.campaign.runner import default_out_dir, prepare_out_dir
@@ -88,7 +91,7 @@ def run_sweep(spec: SweepSpec, plans: list[Any], engine: Any, out: Path, *, conf
     write_runs(rows, spec.axes, out / "runs.parquet")
     main = main_metric(spec.thresholds, abs(float(spec.base_config["reference"]["amplitude"])))
     timing = {"wall_s": wall, "runs_per_s": len(batch.overrides) / wall if wall > 0 else None,
-              "engine": engine.name, "workers": engine.workers,
+              "engine": engine.name, "workers": engine.workers, "runner": engine.runner,
               "runs_computed": len(batch.overrides)}  # the sweep's runs and the nominal one
     summary = summarize(spec, rows, nominal, main=main, timing=timing)
     worst = [next(r for r in rows if r["run"] == w["run"])

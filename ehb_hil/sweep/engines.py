@@ -2,8 +2,9 @@
 
 An engine takes a :class:`Batch` (the base configuration, the overrides of every run in run order,
 the thresholds), cuts it into chunks of consecutive runs, has each chunk evaluated by its
-``evaluate`` function (:func:`ehb_hil.sweep.evaluate.evaluate_chunk` unless another is given: the
-seam a compiled batch engine replaces), and returns the rows in run order, whatever order the
+``evaluate`` function (``--runner``: the compiled batch engine's
+:func:`~ehb_hil.sweep.evaluate.evaluate_chunk_batch` or the offline runner's
+:func:`~ehb_hil.sweep.evaluate.evaluate_chunk`), and returns the rows in run order, whatever order the
 chunks finished in. The runs' values are fixed before (:mod:`ehb_hil.sweep.plan`), so the rows do not
 depend on the engine, the number of workers or the chunking.
 
@@ -27,7 +28,7 @@ from typing import Any, Protocol
 
 from ehb_hil.bag.score import Thresholds
 from ehb_hil.sweep import SweepError
-from ehb_hil.sweep.evaluate import Evaluate, evaluate_chunk
+from ehb_hil.sweep.evaluate import RUNNERS, Evaluate, evaluate_chunk
 
 __all__ = ["Batch", "Engine", "LocalEngine", "DaskEngine", "ENGINES", "chunk_bounds", "make_engine"]
 
@@ -62,10 +63,11 @@ class Batch:
 
 
 class Engine(Protocol):
-    """An engine: ``name``, ``workers`` (after :meth:`run`: how many worked) and :meth:`run`."""
+    """An engine: ``name``, ``workers`` (after :meth:`run`: how many worked), ``runner`` and :meth:`run`."""
 
     name: str
     workers: int
+    runner: str
 
     def run(self, batch: Batch, progress: ProgressCallback) -> list[dict[str, Any]]:
         """The rows of every run of ``batch``, in run order."""
@@ -94,6 +96,7 @@ class LocalEngine:
 
     workers: int = field(default_factory=lambda: os.cpu_count() or 1)
     evaluate: Evaluate = evaluate_chunk
+    runner: str = "offline"  # what evaluate is, by its --runner name
     name: str = "local"
 
     def run(self, batch: Batch, progress: ProgressCallback) -> list[dict[str, Any]]:
@@ -126,6 +129,7 @@ class DaskEngine:
     workers: int = field(default_factory=lambda: os.cpu_count() or 1)
     scheduler: str | None = None
     evaluate: Evaluate = evaluate_chunk
+    runner: str = "offline"  # what evaluate is, by its --runner name
     name: str = "dask"
 
     @contextlib.contextmanager
@@ -173,13 +177,19 @@ class DaskEngine:
         return _assemble(total, done)
 
 
-def make_engine(name: str, *, workers: int | None = None, scheduler: str | None = None) -> Engine:
-    """The engine of ``--engine NAME`` with ``--workers`` (default: every core) and ``--scheduler``."""
+def make_engine(name: str, *, workers: int | None = None, scheduler: str | None = None,
+                runner: str = "batch") -> Engine:
+    """The engine of ``--engine NAME`` with ``--workers`` (default: every core) and ``--scheduler``, its
+    chunks computed by ``--runner`` (:data:`~ehb_hil.sweep.evaluate.RUNNERS`: the compiled batch engine,
+    or the offline runner one run at a time)."""
     count = workers or os.cpu_count() or 1
+    if runner not in RUNNERS:
+        raise SweepError(f"--runner: expected one of {', '.join(RUNNERS)}, got {runner!r}")
+    evaluate = RUNNERS[runner]
     if name == "local":
         if scheduler:
             raise SweepError("--scheduler: only with --engine dask")
-        return LocalEngine(workers=count)
+        return LocalEngine(workers=count, evaluate=evaluate, runner=runner)
     if name == "dask":
-        return DaskEngine(workers=count, scheduler=scheduler)
+        return DaskEngine(workers=count, scheduler=scheduler, evaluate=evaluate, runner=runner)
     raise SweepError(f"--engine: expected one of {', '.join(ENGINES)}, got {name!r}")

@@ -2,10 +2,11 @@
 
 :func:`evaluate_chunk` is the seam between a sweep and what computes it: every engine calls it with
 picklable arguments (plain dicts, a :class:`~ehb_hil.bag.score.Thresholds`) in whatever process it
-runs, and a faster engine (a compiled batch of closed loops) replaces it with a function of the same
-signature. A run is the base configuration with the run's overrides (:func:`ehb_hil.params.merge_layers`),
+runs. A run is the base configuration with the run's overrides (:func:`ehb_hil.params.merge_layers`),
 built by :func:`ehb_hil.core.build.build_rig` and run by :func:`ehb_hil.core.offline.run_closed_loop`;
 its metrics are checked by :func:`ehb_hil.bag.score.check_metrics`, the campaign's checks.
+:func:`evaluate_chunk_batch` has the same signature and rows, its runs computed by the compiled batch
+engine (:mod:`ehb_hil.core.batch`); ``--runner`` chooses (:data:`RUNNERS`, default ``batch``).
 """
 
 from __future__ import annotations
@@ -19,10 +20,12 @@ import numpy as np
 from ehb_hil.bag.score import Thresholds, check_metrics, failed_checks_text
 from ehb_hil.core.build import build_rig
 from ehb_hil.core.metrics import METRIC_NAMES
+from ehb_hil.core.batch import BatchRun, batch_supported, group_key, run_batch
 from ehb_hil.core.offline import RunRecord, run_closed_loop
 from ehb_hil.params import merge_layers
 
-__all__ = ["METRIC_COLUMNS", "BOOL_METRICS", "Evaluate", "evaluate_chunk", "evaluate_run", "flatten_metrics",
+__all__ = ["METRIC_COLUMNS", "BOOL_METRICS", "Evaluate", "RUNNERS", "evaluate_chunk", "evaluate_chunk_batch",
+           "evaluate_run", "flatten_metrics",
            "limit_margin", "main_metric", "run_record", "trace"]
 
 #: The metric columns of a row, ``true.<metric>`` then ``measured.<metric>``.
@@ -95,25 +98,34 @@ def run_record(base_config: Mapping[str, Mapping[str, Any]],
 
 def evaluate_run(base_config: Mapping[str, Mapping[str, Any]], overrides: Mapping[str, Mapping[str, Any]],
                  thresholds: Thresholds) -> dict[str, Any]:
-    """One run's row: every metric (:data:`METRIC_COLUMNS`), ``passed``, ``failed_checks``, ``margin``.
+    """One run's row through the offline runner: every metric (:data:`METRIC_COLUMNS`), ``passed``,
+    ``failed_checks``, ``margin``.
 
     A run that cannot be built or run is a row with ``passed`` false, no metrics, and the error in
     ``failed_checks``; a diverged run fails its ``diverged`` check.
     """
     try:
-        record = run_record(base_config, overrides)
-        metrics = record.metrics()
-        finite_r = record.r[np.isfinite(record.r)]
-        amplitude = float(np.max(np.abs(finite_r))) if finite_r.size else 0.0
-        checks = check_metrics(metrics, amplitude, thresholds)
+        return _scored_row(run_record(base_config, overrides), thresholds)
     except Exception as exc:  # one bad run must not lose the sweep: it is a failed row
-        row: dict[str, Any] = {column: None for column in METRIC_COLUMNS}
-        row.update({"passed": False, "failed_checks": f"error: {type(exc).__name__}: {' '.join(str(exc).split())}",
-                    "margin": None})
-        return row
+        return _error_row(exc)
+
+
+def _scored_row(record: RunRecord | BatchRun, thresholds: Thresholds) -> dict[str, Any]:
+    """The row of a run that ran (offline or in a batch): its metrics checked against the limits."""
+    metrics = record.metrics()
+    finite_r = record.r[np.isfinite(record.r)]
+    amplitude = float(np.max(np.abs(finite_r))) if finite_r.size else 0.0
+    checks = check_metrics(metrics, amplitude, thresholds)
     row = flatten_metrics(metrics)
     row.update({"passed": all(c["passed"] for c in checks), "failed_checks": failed_checks_text(checks),
                 "margin": limit_margin(checks)})
+    return row
+
+
+def _error_row(exc: Exception) -> dict[str, Any]:
+    row: dict[str, Any] = {column: None for column in METRIC_COLUMNS}
+    row.update({"passed": False, "failed_checks": f"error: {type(exc).__name__}: {' '.join(str(exc).split())}",
+                "margin": None})
     return row
 
 
@@ -138,6 +150,43 @@ def evaluate_chunk(base_config: Mapping[str, Mapping[str, Any]],
         ``failed_checks`` and ``margin`` (no run index: the caller knows it).
     """
     return [evaluate_run(base_config, overrides, thresholds) for overrides in overrides_list]
+
+
+def evaluate_chunk_batch(base_config: Mapping[str, Mapping[str, Any]],
+                         overrides_list: Sequence[Mapping[str, Mapping[str, Any]]],
+                         thresholds: Thresholds) -> list[dict[str, Any]]:
+    """As :func:`evaluate_chunk`, the runs computed by the compiled batch engine (:mod:`ehb_hil.core.batch`).
+
+    Runs that share everything but the plant go through one compiled loop; a run with plant faults
+    (which the batch engine does not run), and every run of a group the batch refuses, go through
+    the offline runner, so the rows are the same as :func:`evaluate_chunk`'s either way.
+    """
+    rows: list[dict[str, Any] | None] = [None] * len(overrides_list)
+    groups: dict[str, list[tuple[int, Mapping[str, Mapping[str, Any]]]]] = {}
+    for index, overrides in enumerate(overrides_list):
+        try:
+            config = merge_layers(base_config, overrides)
+        except Exception as exc:
+            rows[index] = _error_row(exc)
+            continue
+        if batch_supported(config):
+            groups.setdefault(group_key(config), []).append((index, config))
+        else:
+            rows[index] = evaluate_run(base_config, overrides, thresholds)
+    for members in groups.values():
+        try:
+            with np.errstate(all="ignore"):
+                runs = run_batch([config for _, config in members])
+            for (index, _), run in zip(members, runs):
+                rows[index] = _scored_row(run, thresholds)
+        except Exception:  # e.g. one plant the core refuses: each run offline, with its own error row
+            for index, _ in members:
+                rows[index] = evaluate_run(base_config, overrides_list[index], thresholds)
+    return rows  # type: ignore[return-value]
+
+
+#: What ``--runner`` chooses: the function that computes a chunk of runs.
+RUNNERS: dict[str, Evaluate] = {"batch": evaluate_chunk_batch, "offline": evaluate_chunk}
 
 
 def trace(base_config: Mapping[str, Mapping[str, Any]], overrides: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:

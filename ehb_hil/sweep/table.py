@@ -27,7 +27,7 @@ from ehb_hil.sweep.plan import RunPlan
 from ehb_hil.sweep.spec import Axis, SweepSpec
 
 __all__ = ["QUANTILES", "assemble_rows", "schema", "write_runs", "read_runs", "quantiles", "metric_quantiles",
-           "worst_runs", "grid_table", "summarize", "clean", "write_summary"]
+           "worst_runs", "grid_table", "summarize", "write_summary"]
 
 #: The quantiles of each metric in ``summary.json``: name -> q.
 QUANTILES: dict[str, float] = {"min": 0.0, "p5": 0.05, "p50": 0.5, "p95": 0.95, "p99": 0.99, "max": 1.0}

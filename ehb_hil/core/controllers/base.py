@@ -32,6 +32,12 @@ class ControlLaw(Protocol):
     def telemetry(self) -> tuple[float, ...]: ...
 
 
+def integration_interval(t: float, t_last: float, max_step: float) -> float:
+    """The interval (s) a law integrates its states over at ``t``: the time since its last call,
+    never negative and at most ``max_step`` (a stalled caller must not make them jump)."""
+    return min(max(t - t_last, 0.0), max_step)
+
+
 class SigSwitch:
     """Singularity-free switch for sig^q(z) = sign(z)·|z|^q, 0 < q < 1, with three derivatives.
 
@@ -65,37 +71,70 @@ class SigSwitch:
         rhs = [phi**q, q * phi ** (q - 1), q * (q - 1) * phi ** (q - 2), q * (q - 1) * (q - 2) * phi ** (q - 3)]
         c1, c3, c5, c7 = (float(c) for c in np.linalg.solve(np.array(rows), rhs))
         self.c1, self.c3, self.c5, self.c7 = c1, c3, c5, c7
-        # Closures over local constants: the law calls these ~30 times per control step, and
-        # attribute look-ups would double their cost.
         d3c3, d3c5, d3c7 = 6.0 * c3, 60.0 * c5, 210.0 * c7
         d2c3, d2c5, d2c7 = 6.0 * c3, 20.0 * c5, 42.0 * c7
         d1c3, d1c5, d1c7 = 3.0 * c3, 5.0 * c5, 7.0 * c7
         q1, q2, q3 = q, q * (q - 1.0), q * (q - 1.0) * (q - 2.0)
         e1, e2, e3 = q - 1.0, q - 2.0, q - 3.0
+        #: The constants :func:`sig` and its derivatives take (the generated law passes them on).
+        self.kernel: SwitchConstants = (phi, q, c1, c3, c5, c7, d1c3, d1c5, d1c7, d2c3, d2c5, d2c7,
+                                        d3c3, d3c5, d3c7, q1, q2, q3, e1, e2, e3)
+        kernel = self.kernel
 
         def value(z: float) -> float:
-            if -phi < z < phi:
-                z2 = z * z
-                return z * (c1 + z2 * (c3 + z2 * (c5 + z2 * c7)))
-            return z**q if z > 0.0 else -((-z) ** q)
+            return sig(z, kernel)
 
         def d1(z: float) -> float:
-            if -phi < z < phi:
-                z2 = z * z
-                return c1 + z2 * (d1c3 + z2 * (d1c5 + z2 * d1c7))
-            return q1 * abs(z) ** e1
+            return sig_d1(z, kernel)
 
         def d2(z: float) -> float:
-            if -phi < z < phi:
-                z2 = z * z
-                return z * (d2c3 + z2 * (d2c5 + z2 * d2c7))
-            return q2 * z**e2 if z > 0.0 else -q2 * (-z) ** e2
+            return sig_d2(z, kernel)
 
         def d3(z: float) -> float:
-            if -phi < z < phi:
-                z2 = z * z
-                return d3c3 + z2 * (d3c5 + z2 * d3c7)
-            return q3 * abs(z) ** e3
+            return sig_d3(z, kernel)
 
         self.value, self.d1, self.d2, self.d3 = value, d1, d2, d3
         self.functions = (value, d1, d2, d3)
+
+
+#: :attr:`SigSwitch.kernel`: (φ, q, c1, c3, c5, c7, then the derivatives' coefficients and powers).
+SwitchConstants = tuple[float, ...]
+
+
+# The switch as plain functions of (z, constants): the generated law calls them ~30 times per step,
+# as Python and compiled by the batch engine (ehb_hil.core.batch), so the same code runs in both.
+def sig(z: float, k: SwitchConstants) -> float:
+    """The switch sig^q(z) (:class:`SigSwitch`); ``k`` is :attr:`SigSwitch.kernel`."""
+    phi = k[0]
+    if -phi < z < phi:
+        z2 = z * z
+        return z * (k[2] + z2 * (k[3] + z2 * (k[4] + z2 * k[5])))
+    q = k[1]
+    return z**q if z > 0.0 else -((-z) ** q)
+
+
+def sig_d1(z: float, k: SwitchConstants) -> float:
+    """First derivative of :func:`sig`."""
+    phi = k[0]
+    if -phi < z < phi:
+        z2 = z * z
+        return k[2] + z2 * (k[6] + z2 * (k[7] + z2 * k[8]))
+    return k[15] * abs(z) ** k[18]
+
+
+def sig_d2(z: float, k: SwitchConstants) -> float:
+    """Second derivative of :func:`sig`."""
+    phi = k[0]
+    if -phi < z < phi:
+        z2 = z * z
+        return z * (k[9] + z2 * (k[10] + z2 * k[11]))
+    return k[16] * z ** k[19] if z > 0.0 else -k[16] * (-z) ** k[19]
+
+
+def sig_d3(z: float, k: SwitchConstants) -> float:
+    """Third derivative of :func:`sig`."""
+    phi = k[0]
+    if -phi < z < phi:
+        z2 = z * z
+        return k[12] + z2 * (k[13] + z2 * k[14])
+    return k[17] * abs(z) ** k[20]

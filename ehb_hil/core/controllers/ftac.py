@@ -22,12 +22,14 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Mapping, Sequence
 
-from ehb_hil.core.controllers._ftac_law import CONSTANTS, ESTIMATES, OUTPUTS, make_law
-from ehb_hil.core.controllers.base import SigSwitch
+from ehb_hil.core.controllers._ftac_law import CONSTANTS, ESTIMATES, OUTPUTS, law
+from ehb_hil.core.controllers.base import SigSwitch, integration_interval
 
-__all__ = ["ESTIMATES", "FtacGains", "FiniteTimeAdaptiveController", "nominal_prior"]
+__all__ = ["ESTIMATES", "FtacGains", "FiniteTimeAdaptiveController", "integrate_estimates", "nominal_prior"]
 
-_RATE_SLICE = slice(OUTPUTS.index("rate_" + ESTIMATES[0]), OUTPUTS.index("rate_" + ESTIMATES[-1]) + 1)
+#: Where the estimates' rates start in the law's outputs (they are its tail, in ESTIMATES order).
+_RATE_OFFSET = OUTPUTS.index("rate_" + ESTIMATES[0])
+assert OUTPUTS[_RATE_OFFSET:] == tuple("rate_" + n for n in ESTIMATES)
 
 
 def nominal_prior(coefficients: Mapping[str, float]) -> dict[str, float]:
@@ -111,6 +113,17 @@ class FtacGains:
                             "leakage_lambda": 0.0})
 
 
+def integrate_estimates(estimates, last_output: tuple[float, ...], dt: float) -> None:
+    """Forward Euler over dt (s) of the estimates with the rates of the law's previous outputs.
+
+    ``estimates`` (a list, or an array in the compiled batch engine) is updated in place;
+    ``last_output`` is the law's whole output tuple (``OUTPUTS`` order: the rates are its tail).
+    """
+    offset = _RATE_OFFSET
+    for i in range(len(estimates)):
+        estimates[i] += dt * last_output[offset + i]
+
+
 class FiniteTimeAdaptiveController:
     """FTAC law with its 17 parameter estimates (paper Section 3).
 
@@ -153,7 +166,9 @@ class FiniteTimeAdaptiveController:
             values["p_" + name] = p
             values["n_" + name] = n
             values["g_" + name] = gains.gamma[name] * n
-        self._law = make_law(tuple(values[c] for c in CONSTANTS), *switch.functions)
+        #: The generated law's constants (gains and priors, CONSTANTS order) and the switch's.
+        self.law_constants = tuple(values[c] for c in CONSTANTS)
+        self.switch = switch
         self.telemetry_labels = ("z1", "z2", "z3", "z4") + tuple("est_" + n for n in ESTIMATES)
         self.reset()
 
@@ -166,7 +181,8 @@ class FiniteTimeAdaptiveController:
     def evaluate(self, x: Sequence[float], xd: Sequence[float],
                  estimates: Sequence[float] | None = None) -> tuple[float, ...]:
         """All outputs of the law (``OUTPUTS`` order) without integrating the estimates."""
-        return self._law(x, xd, self.estimates if estimates is None else estimates)
+        return law(x, xd, self.estimates if estimates is None else estimates, self.law_constants,
+                   self.switch.kernel)
 
     def step(self, t: float, x: Sequence[float], xd: Sequence[float]) -> float:
         """Torque (N·m) for state estimate ``x`` and reference derivatives ``xd`` at time ``t`` (s).
@@ -175,13 +191,10 @@ class FiniteTimeAdaptiveController:
         rates of that call, so the torque returned uses the estimates valid at ``t``.
         """
         if self._t_last is not None:
-            dt = min(max(t - self._t_last, 0.0), self.max_step)
-            rates = self.last_output[_RATE_SLICE]
-            est = self.estimates
-            for i, r in enumerate(rates):
-                est[i] += dt * r
+            integrate_estimates(self.estimates, self.last_output,
+                                integration_interval(t, self._t_last, self.max_step))
         self._t_last = t
-        out = self._law(x, xd, self.estimates)
+        out = law(x, xd, self.estimates, self.law_constants, self.switch.kernel)
         self.last_output = out
         return out[0]
 

@@ -6,7 +6,9 @@ import math
 from dataclasses import dataclass, fields
 from typing import Sequence
 
-__all__ = ["PidGains", "LoadAnglePid"]
+from ehb_hil.core.controllers.base import integration_interval
+
+__all__ = ["PidGains", "LoadAnglePid", "pid_step"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -41,6 +43,20 @@ class PidGains:
                                  f"got {value!r}")
 
 
+def pid_step(t: float, has_last: bool, t_last: float, integral: float, x1: float, x2: float, xd0: float,
+             xd1: float, constants: tuple[float, float, float, float, float]) -> tuple[float, float, float]:
+    """One PID cycle on the load angle: (torque N·m, new integral rad·s, error rad).
+
+    Plain floats, for :class:`LoadAnglePid` and the compiled batch engine (:mod:`ehb_hil.core.batch`);
+    the integral is clamped to ±integral_limit and integrated over at most max_step.
+    """
+    kp, ki, kd, limit, max_step = constants
+    error = xd0 - x1
+    if has_last:
+        integral = min(max(integral + integration_interval(t, t_last, max_step) * error, -limit), limit)
+    return kp * error + ki * integral + kd * (xd1 - x2), integral, error
+
+
 class LoadAnglePid:
     """PID on the driven-gear angle with a clamped integrator."""
 
@@ -50,7 +66,13 @@ class LoadAnglePid:
     def __init__(self, gains: PidGains, *, max_step: float = 0.01) -> None:
         self.gains = gains
         self.max_step = max_step
+        self._constants = (gains.kp, gains.ki, gains.kd, gains.integral_limit, max_step)
         self.reset()
+
+    @property
+    def kernel_constants(self) -> tuple[float, float, float, float, float]:
+        """(kp, ki, kd, integral_limit, max_step) for :func:`pid_step`."""
+        return self._constants
 
     def reset(self) -> None:
         self._integral = 0.0
@@ -58,14 +80,11 @@ class LoadAnglePid:
         self._t_last: float | None = None
 
     def step(self, t: float, x: Sequence[float], xd: Sequence[float]) -> float:
-        g = self.gains
-        error = xd[0] - x[0]
-        if self._t_last is not None:
-            dt = min(max(t - self._t_last, 0.0), self.max_step)
-            self._integral = min(max(self._integral + dt * error, -g.integral_limit), g.integral_limit)
+        t_last = self._t_last
+        u, self._integral, self._error = pid_step(t, t_last is not None, 0.0 if t_last is None else t_last,
+                                                  self._integral, x[0], x[1], xd[0], xd[1], self._constants)
         self._t_last = t
-        self._error = error
-        return g.kp * error + g.ki * self._integral + g.kd * (xd[1] - x[1])
+        return u
 
     @property
     def errors(self) -> tuple[float, float, float, float]:

@@ -37,6 +37,8 @@ NAN = float("nan")
 REJECT_REASONS: tuple[str, ...] = COMMAND_REJECT_REASONS + ("stamp_old", "stamp_mismatch")
 # Run states, shown on /diagnostics.
 WAITING, RUNNING, COMPLETE, DIVERGED = "waiting", "running", "complete", "diverged"
+#: A sample time past any run's (ns): every stamp published so far is due on disk.
+_EVERYTHING = 1 << 62
 _SEVERITY = {"OK": 0, "WARN": 1, "ERROR": 2}
 # Realtime: a tick after a stall steps at most this many periods (a stall must not become one huge,
 # inaccurate RK4 step of the soft mesh).
@@ -237,6 +239,12 @@ class PlantLogic:
         if self._k_stop is not None and k >= self._k_stop:
             if truth is not None:
                 self._publish_truth(truth)
+            if self._max_lead_ns is not None and not self._recorder_gone and self._recorder_behind(_EVERYTHING):
+                # 'complete' means the bag holds the whole run: the campaign stops the nodes on it, and
+                # on a loaded machine the last samples were still in flight to the recorder (lost
+                # with the plant's process).
+                self._recorder_wait_since = time.monotonic()
+                return
             self._complete()
             return
         t = k / self._rate
@@ -297,8 +305,15 @@ class PlantLogic:
             return  # not our recorder's message: it paces nothing
         self._written = {name: ns_from_seconds(t) if t >= 0.0 else -1 for name, t in zip(msg.name, msg.position)}
         self._written_ns = self._written.get(TOPIC_TRUTH, -1)
-        if self._recorder_wait_since is not None and not self._recorder_behind(ns_from_seconds(self._k / self._rate)):
+        if self._recorder_wait_since is not None and not self._recorder_behind(self._recorder_gate_ns()):
             self._resume_after_recorder()
+
+    def _recorder_gate_ns(self) -> int:
+        """The sample time (ns) the waiting sample needs on disk up to, less the lead: every stamp
+        published once the run is over."""
+        if self._k_stop is not None and self._k >= self._k_stop:
+            return _EVERYTHING
+        return ns_from_seconds(self._k / self._rate)
 
     def _resume_after_recorder(self) -> None:
         since, self._recorder_wait_since = self._recorder_wait_since, None
