@@ -398,7 +398,11 @@ def test_lockstep_faults_are_published_at_their_edges_and_applied(context):
         for k in range(10):
             node._on_command_lockstep(_command(k * 1_000_000, 1.0))
         messages = fault_messages(node)
-        assert [stamp // 1_000_000 for stamp, _ in messages] == [0, 3, 5, 6, 7, 8]
+        # At start-up and each edge, and at each sample the Hall dropout holds back (4): the
+        # controller knows that sample will not come.
+        assert [stamp // 1_000_000 for stamp, _ in messages] == [0, 3, 4, 5, 6, 7, 8]
+        assert messages[2][1]["hall_dropout"][1] == "active"
+        del messages[2]
         assert all(set(kinds) == {"hall_dropout", "command_loss", "hall_freeze"} for _, kinds in messages)
         level, text, values = messages[1][1]["hall_dropout"]
         assert (level, text, values["active"], values["start"], values["end"]) == (1, "active", "true", "0.003", "0.005")
@@ -423,6 +427,42 @@ def test_lockstep_faults_are_published_at_their_edges_and_applied(context):
         assert not bad.successful and "fault.pwm_stuck_duty" in bad.reason
     finally:
         node.destroy_node()
+
+
+def test_controller_computes_a_declared_dropout_at_once_and_waits_for_a_late_sample(context):
+    """Lockstep: a sample the plant declared dropped is computed without it, with no resend; one that
+    is only late (no declaration) is waited for, whatever the resends, so the load cannot change the run."""
+    plant = _plant(context, run_duration=0.008, fault__hall_dropout_start=0.003, fault__hall_dropout_end=0.005)
+    reference = ReferenceNode(context=context)
+    reference._publisher, reference._diag_pub = Recorder(), Recorder()
+    controller = ControllerNode(context=context)
+    controller._command_pub, controller._state_pub, controller._diag_pub = Recorder(), Recorder(), Recorder()
+    try:
+        plant._start_lockstep()
+        for k in range(8):
+            faults = [m for m in plant._faults_pub.sent if m.header.stamp.nanosec == k * 1_000_000]
+            hall = [b for b in plant._hall_pub.sent if deserialize_message(b, JointState).header.stamp.nanosec
+                    == k * 1_000_000]
+            reference._on_clock(plant._clock_pub.sent[-1])
+            controller._on_rod_lockstep(plant._push_rod_pub.sent[-1])
+            controller._on_ref_lockstep(reference._publisher.sent[-1])
+            if k in (3, 4):
+                assert not hall and faults, k  # dropped, and declared
+                assert len(controller._command_pub.sent) == k, "answered before the declaration arrived"
+                for _ in range(5):  # resends of the reference alone do not make it give the sample up
+                    controller._on_ref_lockstep(reference._publisher.sent[-1])
+                assert len(controller._command_pub.sent) == k
+                controller._on_faults_lockstep(faults[-1])
+            else:
+                assert hall
+                controller._on_hall_lockstep(hall[0])
+            assert len(controller._command_pub.sent) == k + 1, k
+            plant._on_command_lockstep(controller._command_pub.sent[-1])
+        assert plant._state == "complete" and plant._resends == 0
+        assert controller._missing_samples == 2
+    finally:
+        for node in (plant, reference, controller):
+            node.destroy_node()
 
 
 # --------------------------------------------------------------------------- reference node

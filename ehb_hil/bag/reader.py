@@ -30,6 +30,7 @@ from ehb_hil.bag import RUN_METADATA_FILE, TRUTH_TOPIC, BagError
 from ehb_hil.bag.typestore import REPAIR_HINT as _REPAIR_HINT
 from ehb_hil.bag.typestore import open_reader
 from ehb_hil.bag.typestore import typestore as _typestore
+from ehb_hil.topics import FAULT_STATUS_PREFIX, TOPIC_FAULTS
 from ehb_hil.wire import decode_columns, joint_state_columns, trajectory_columns
 
 __all__ = ["DiagnosticRecord", "FAULTS_TOPIC", "FAULT_STATUS_PREFIX", "FaultInterval", "RunData",
@@ -38,10 +39,8 @@ __all__ = ["DiagnosticRecord", "FAULTS_TOPIC", "FAULT_STATUS_PREFIX", "FaultInte
 
 #: Topics without which a bag cannot be scored.
 REQUIRED_TOPICS: tuple[str, ...] = (TRUTH_TOPIC, "/ehb/reference")
-#: The plant's fault record: ``diagnostic_msgs/DiagnosticArray``, one status per configured fault.
-FAULTS_TOPIC = "/ehb/faults"
-#: Status name of a fault on :data:`FAULTS_TOPIC`: ``ehb_hil/fault/<kind>``.
-FAULT_STATUS_PREFIX = "ehb_hil/fault/"
+#: The plant's fault record (:data:`ehb_hil.topics.TOPIC_FAULTS`), its statuses ``ehb_hil/fault/<kind>``.
+FAULTS_TOPIC = TOPIC_FAULTS
 
 _JOINT_STATE = "sensor_msgs/msg/JointState"
 _TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"

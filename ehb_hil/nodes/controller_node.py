@@ -27,6 +27,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ehb_hil.core.build import build_law, build_observer
 from ehb_hil.core.guard import ControlGuard
+from ehb_hil.topics import TOPIC_FAULTS
 from ehb_hil.nodes.common import (
     NAN, RIG_QOS, TOPIC_COMMAND, TOPIC_CONTROLLER_STATE, TOPIC_DIAGNOSTICS, TOPIC_HALL, TOPIC_PUSH_ROD,
     TOPIC_REFERENCE, RawPublisher, StartupError, cdr_template, declare_schema_parameters, diagnostic_status,
@@ -86,6 +87,9 @@ class ControllerNode(ControllerLogic, Node):
         self.create_subscription(JointState, TOPIC_HALL, hall_cb, RIG_QOS, raw=True)
         self.create_subscription(JointState, TOPIC_PUSH_ROD, rod_cb, RIG_QOS, raw=True)
         self.create_subscription(JointTrajectory, TOPIC_REFERENCE, ref_cb, RIG_QOS, raw=True)
+        if self._mode == "lockstep":
+            # The plant declares its sensor dropouts (a sample it did not publish) here.
+            self.create_subscription(DiagnosticArray, TOPIC_FAULTS, self._on_faults_lockstep, RIG_QOS)
         # Diagnostics on the steady wall clock in both modes: lockstep simulated time runs at its
         # own pace, and a ROS-time timer would stop if someone set use_sim_time.
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)

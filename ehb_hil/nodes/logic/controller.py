@@ -32,6 +32,7 @@ from typing import Any
 from ehb_hil.core.guard import ControlGuard, Fault
 from ehb_hil.core.sensors import push_rod_to_angle
 from ehb_hil.nodes.logic.stats import RejectionCounts, Ring, missed_periods
+from ehb_hil.topics import FAULT_STATUS_PREFIX
 from ehb_hil.wire import INPUT_REJECT_REASONS, NS_PER_S, Rejected, decode_hall, decode_push_rod, decode_reference
 
 __all__ = ["ControllerLogic", "INPUTS"]
@@ -42,15 +43,17 @@ INPUTS = ("hall", "push_rod", "reference")
 #: Cycles kept for the timing figures: 65 s at 1 kHz, enough for one diagnostics period at any rate.
 _RING_SIZE = 1 << 16
 #: Lockstep: resends of a sample seen before a sensor that is neither at S nor stale is given up on
-#: for S. The plant resends every lockstep_resend_period (50 ms): after the second resend every
-#: message of the first one has had a whole period to arrive, so a sensor still missing was not
-#: published (a dropout) rather than delayed or lost to discovery at start-up.
-_GIVE_UP_RESENDS = 2
+#: for S, unless the plant declared it dropped at S on /ehb/faults (then at once). The plant resends
+#: every lockstep_resend_period (50 ms); a published sample can still be late by more than a few
+#: resends on a loaded machine (the rig's own plant declares every drop, so this is for a plant
+#: that does not: 2 s).
+_GIVE_UP_RESENDS = 40
 _OVERRUN_FACTOR = 1.5
 #: Realtime: missed periods the observer is coasted over before a late cycle (the law's estimates
 #: integrate at most 10 ms per call as well; a longer stall is not predicted further).
 _MAX_COAST_PERIODS = 10
 _NEVER = -1  # stamp of an input not received yet (stamps are >= 0)
+_HALL_DROPOUT, _ROD_DROPOUT = FAULT_STATUS_PREFIX + "hall_dropout", FAULT_STATUS_PREFIX + "push_rod_dropout"
 _NO_REFERENCE = (NAN,) * 5  # x_d of a rejected (lockstep) or not yet received reference: a fault
 
 
@@ -110,6 +113,9 @@ class ControllerLogic:
         self._base_ns = _NEVER  # first stamp seen: the "age" origin of an input never received
         self._answered_ns = _NEVER
         self._complete_seen = False  # lockstep: a cycle with every sensor current has happened
+        # Lockstep: the latest stamp at which the plant declared each sensor's sample dropped.
+        self._hall_dropped_ns = _NEVER
+        self._rod_dropped_ns = _NEVER
         self._recorder_ready = not params["wait_for_recorder"]
 
         # ---- loop state
@@ -321,7 +327,8 @@ class ControllerLogic:
             # period to arrive, so the sensor's sample of S was not published.
             if not self._complete_seen:
                 return  # before the first complete set a missing sensor is still being discovered
-            if not (self._ref_repeats >= _GIVE_UP_RESENDS
+            declared = ((not hall_wait or self._hall_dropped_ns == s) and (not rod_wait or self._rod_dropped_ns == s))
+            if not declared and not (self._ref_repeats >= _GIVE_UP_RESENDS
                     or (h == s and self._hall_repeats >= _GIVE_UP_RESENDS)
                     or (r == s and self._rod_repeats >= _GIVE_UP_RESENDS)):
                 return
@@ -333,6 +340,18 @@ class ControllerLogic:
         if hall_ok and rod_ok:
             self._complete_seen = True
         self._control(k * self._dt, s, hall_ok, rod_ok, rx)
+
+    def _on_faults_lockstep(self, msg: Any) -> None:
+        """/ehb/faults: the plant's fault states at a sample; a sensor dropout there is not waited for."""
+        ns = msg.header.stamp.sec * NS_PER_S + msg.header.stamp.nanosec
+        for status in msg.status:
+            if status.message != "active":
+                continue
+            if status.name == _HALL_DROPOUT:
+                self._hall_dropped_ns = max(self._hall_dropped_ns, ns)
+            elif status.name == _ROD_DROPOUT:
+                self._rod_dropped_ns = max(self._rod_dropped_ns, ns)
+        self._lockstep_try(time.perf_counter())
 
     def _republish(self) -> None:
         if self._publish(self._command_pub, self._command_bytes):

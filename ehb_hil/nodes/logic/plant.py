@@ -171,16 +171,23 @@ class PlantLogic:
         return limit if u > limit else (-limit if u < -limit else u)
 
     def _fault_time(self, t: float) -> None:
-        """Set the faults' run time (s) and publish /ehb/faults if a kind switched (or at start-up)."""
+        """Set the faults' run time (s) and publish /ehb/faults if a kind switched (or at start-up).
+
+        Lockstep: also at every sample a sensor drops, before the sample goes out, so the controller
+        knows a missing sample of that stamp was not published (and need not wait to give it up:
+        how long a published one takes on a loaded machine is not bounded).
+        """
         changed = self._faults.at_time(t)
+        faults = self._faults
+        self._hall_dropped = faults.active("hall_dropout")
+        self._rod_dropped = faults.active("push_rod_dropout")
         if not self._faults_started:
             self._faults_started = True
             self._publish_faults(())
         elif changed:
             self._publish_faults(changed)
-        faults = self._faults
-        self._hall_dropped = faults.active("hall_dropout")
-        self._rod_dropped = faults.active("push_rod_dropout")
+        elif self._mode == "lockstep" and (self._hall_dropped or self._rod_dropped):
+            self._publish_faults(())
 
     def _reject(self, reason: str) -> None:
         self._rejected += 1
