@@ -263,3 +263,19 @@ def test_time_must_not_go_backwards():
 def test_push_rod_bad_arguments(kwargs, name):
     with pytest.raises(ValueError, match=name):
         PwmPushRodSensor(**kwargs)
+
+
+def test_push_rod_noise_buffer_stays_bounded_and_keeps_the_stream() -> None:
+    """A realtime plant reads the push rod for hours: used noise values are dropped, and the readings
+    still follow the sensor's whole noise stream (recomputed here from noise_sequence)."""
+    sensor = PwmPushRodSensor(noise_std=2e-6, delay_periods=3, seed=4)
+    n = 20_000
+    readings = np.array([sensor.measure(k / 1000.0, 0.3).displacement for k in range(n)])
+    assert len(sensor._noise_values) <= 2 * 1024
+    _, _, metres_per_rad, range_min, span, levels, _, resolution = sensor.kernel_constants()
+    noise = sensor.noise_sequence(n)
+    capture = np.maximum(np.arange(n) - 3, 0)  # each read returns the capture 3 periods before
+    codes = np.floor((0.3 * metres_per_rad + noise[capture] - range_min) / span * levels + 0.5)
+    # Within half a code: a value off the stream would be a whole code (or more) away.
+    assert np.allclose(readings, range_min + codes * resolution, rtol=0.0, atol=0.5 * resolution)
+    assert len(set(readings.tolist())) > 3  # noisy: the stream is what is compared

@@ -24,7 +24,8 @@ over the whole run is the plant's own clip and runs. :func:`batch_supported` say
 sends the others through the offline runner.
 
 The loop is compiled once per machine: numba caches it on disk beside the sources (``__pycache__``),
-so the first sweep on a machine spends some 15 s compiling and the later ones about a second loading it.
+so the first sweep on a machine spends about 20 s compiling it and the later ones a second loading it
+(numba falls back to a cache in the user's home when the sources are not writable).
 """
 
 from __future__ import annotations

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -295,13 +296,27 @@ class PwmPushRodSensor:
                               or [np.zeros(0)])[:count]
 
     def _draw_ahead(self) -> None:
-        # A call captures at most delay + 1 periods: keep that many values ahead of the cursor.
+        # A call captures at most delay + 1 periods: keep that many values ahead of the cursor, and
+        # drop the used ones (a realtime plant runs for hours).
         need = self._delay_periods + 1
+        if self._noise_std != 0.0:
+            self._noise_values = self._ahead(self._noise_values, _NOISE_INDEX, need,
+                                             lambda: (self._noise_std * self._rng.standard_normal(_NOISE_BLOCK)))
+        if self._extra_noise_std > 0.0:
+            self._burst_values = self._ahead(self._burst_values, _BURST_INDEX, need,
+                                             lambda: self._burst_rng.standard_normal(_NOISE_BLOCK))
+
+    def _ahead(self, values: list[float], cursor: int, need: int, block: Callable[[], np.ndarray]) -> list[float]:
+        """``values`` with at least ``need`` left from ``state[cursor]`` on, the used ones dropped."""
         state = self._state
-        if self._noise_std != 0.0 and len(self._noise_values) - int(state[_NOISE_INDEX]) < need:
-            self._noise_values.extend((self._noise_std * self._rng.standard_normal(_NOISE_BLOCK)).tolist())
-        if self._extra_noise_std > 0.0 and len(self._burst_values) - int(state[_BURST_INDEX]) < need:
-            self._burst_values.extend(self._burst_rng.standard_normal(_NOISE_BLOCK).tolist())
+        used = int(state[cursor])
+        if len(values) - used >= need:
+            return values
+        values = values[used:]
+        state[cursor] = 0.0
+        while len(values) < need:
+            values.extend(block().tolist())
+        return values
 
     def measure(self, t: float, x1: float) -> PushRodReading:
         """Read the sensor at time t (s) while the driven gear is at x1 (rad).
