@@ -549,26 +549,27 @@ def test_realtime_backlog_is_reported_on_diagnostics(tmp_path: Path, domain: int
                 wait_for(matched(recording, TOPIC_TRUTH), GRAPH_TIMEOUT, "the plant matched by the recorder", rig,
                          recording)
                 probe.spin_for(0.5)
-                # Starved rather than stopped: one core, the lowest priority, and a busy loop beside it.
-                pid = recording["recorder"].pid
-                os.sched_setaffinity(pid, {0})
-                os.setpriority(os.PRIO_PROCESS, pid, 19)
-                with cpu_hogs([0]):
+                # Stalled for 2 s (SIGSTOP: what a recorder preempted, swapped out or starved of CPU
+                # sees), then let go: its backlog counts from the messages' stamps, their publish time.
+                # (Starving it at nice 19 beside a busy loop left it 0.5-0.9 s behind, sometimes under
+                # the 0.5 s the WARN needs: how much it still got depended on the machine.)
+                os.kill(recording["recorder"].pid, signal.SIGSTOP)
+                try:
                     probe.spin_for(2.0)
-                os.setpriority(os.PRIO_PROCESS, pid, 0)
-                os.sched_setaffinity(pid, os.sched_getaffinity(0))
+                finally:
+                    os.kill(recording["recorder"].pid, signal.SIGCONT)
 
                 def warned() -> list[dict[str, str]]:
                     return [{kv.key: kv.value for kv in s.values} for s in probe.reports("ehb_hil/recorder")
                             if s.level == DiagnosticStatus.WARN]
 
                 # The next report (1 s) holds the window's largest backlog.
-                probe.spin_until(lambda: bool(warned()), 10.0, "a WARN report of the recorder's backlog", rig,
-                                 recording)
+                probe.spin_until(lambda: bool(warned()), GRAPH_TIMEOUT, "a WARN report of the recorder's backlog",
+                                 rig, recording)
                 log = recording["recorder"].tail(50)
             recording["recorder"].stop(signal.SIGKILL, 5.0)
     first = warned()[0]
-    # How far behind 2 s of starvation puts the recorder depends on the machine (0.9-2 s measured);
+    # How far behind 2 s of starvation puts the recorder depends on the machine;
     # what the report owes is the numbers behind its WARN.
     assert float(first["backlog_s"]) > BACKLOG_WARN and int(first["backlog_messages"]) > 0, first
     assert float(first["max_backlog_s"]) >= float(first["backlog_s"]) - 1e-4 and int(first["backlog_warnings"]) >= 1, first
