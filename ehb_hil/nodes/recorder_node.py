@@ -89,8 +89,6 @@ POLL_PERIOD = 0.005
 #: never hand the executor back (a missed stop signal). 2,000 per 5 ms is 400,000 messages/s.
 POLL_LIMIT = 2_000
 DIAGNOSTICS_PERIOD = 1.0  # s of wall time
-#: Realtime: a stamp older than its receipt by this much is not a publish time (another clock).
-_STAMP_AGE_LIMIT_NS = 60 * 1_000_000_000
 STATUS_NAME = "ehb_hil/recorder"
 
 
@@ -256,7 +254,6 @@ class RecorderNode(RecorderLogic, Node):
         subscription = entry.subscription
         handle = subscription.handle
         take, msg_type, write, keep_head = handle.take_message, subscription.msg_type, entry.write, entry.keep_head
-        realtime = self.clock_mode == "realtime"
         taken = 0
         with handle:
             while taken < limit:
@@ -270,18 +267,8 @@ class RecorderNode(RecorderLogic, Node):
                     write = entry.write = self.writer.message_writer(entry.record)
                 data = got[0]
                 received = got[1].get("received_timestamp") or time.time_ns()
-                if not taken:
-                    # A queue is in order: its first is its oldest. Realtime: its age counts from its
-                    # stamp (the publish time, the same clock), not from its receipt: a starved
-                    # recorder's middleware receives late too (lost datagrams, repaired later), and
-                    # from receipt a 2 s stall measured as 0.5-0.8 s.
-                    oldest = received
-                    if realtime:
-                        stamp = header_stamp_ns(data)
-                        if stamp is not None and 0 < received - stamp < _STAMP_AGE_LIMIT_NS:
-                            oldest = stamp
-                    if not self._pass_oldest_ns or oldest < self._pass_oldest_ns:
-                        self._pass_oldest_ns = oldest
+                if not taken:  # a queue is in order: its first is its oldest
+                    self._note_oldest(received, header_stamp_ns(data) if self.clock_mode == "realtime" else None)
                 write(data, received)
                 if keep_head is not None and len(data) >= 12:
                     keep_head(data[:12])  # encapsulation + header.stamp, decoded by truth_stamps()

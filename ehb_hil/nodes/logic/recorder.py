@@ -18,6 +18,8 @@ PROGRESS_QUANTUM = 0.05
 #: Backlog (age of the oldest message not yet on disk, s of wall time) above which the recorder warns.
 BACKLOG_WARN = 0.5
 _QUANTUM_NS = int(PROGRESS_QUANTUM * 1e9)
+#: Realtime: a stamp older than its receipt by this much is not a publish time (another clock).
+_STAMP_AGE_LIMIT_NS = 60 * 1_000_000_000
 
 
 @dataclass
@@ -96,6 +98,19 @@ class RecorderLogic:
             if entry.keep_head is not None:
                 self._written_ns = entry.written_ns
         return names, seconds
+
+    def _note_oldest(self, received_ns: int, stamp_ns: int | None) -> None:
+        """A poll took its first message of a topic, received at ``received_ns``: the oldest so far?
+
+        Realtime (``stamp_ns`` given): its age counts from its stamp, the publish time on the same
+        clock, not from its receipt: a stalled recorder's middleware receives late too (lost
+        datagrams, repaired later), and from receipt a 2 s stall measured 0.5-0.8 s.
+        """
+        oldest = received_ns
+        if stamp_ns is not None and 0 < received_ns - stamp_ns < _STAMP_AGE_LIMIT_NS:
+            oldest = stamp_ns
+        if not self._pass_oldest_ns or oldest < self._pass_oldest_ns:
+            self._pass_oldest_ns = oldest
 
     def _note_backlog(self) -> None:
         """The backlog at this poll: messages not on disk, and how long ago the oldest was received."""
