@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 from ehb_hil.core.build import build_hall, build_plant, build_push_rod, build_rig
 from ehb_hil.core.controllers._ftac_law import CONSTANTS, ESTIMATES, OUTPUTS, law
 from ehb_hil.core.controllers.ftac import FiniteTimeAdaptiveController, integrate_estimates
-from ehb_hil.core.controllers.base import integration_interval
+from ehb_hil.core.controllers.base import SigSwitch, integration_interval
 from ehb_hil.core.controllers.pid import LoadAnglePid, pid_step
 from ehb_hil.core.faults import FaultSchedule
 from ehb_hil.core.observer import observer_update
@@ -139,7 +139,8 @@ _N_ESTIMATES = len(ESTIMATES)
 #: A run's law state: [has_last, t_last, the FTAC estimates, its last outputs] (the PID uses the first 4:
 #: has_last, t_last, integral, error).
 _LAW_STATE = 2 + _N_ESTIMATES + _N_OUTPUTS
-_NO_FTAC = (0.0,) * len(CONSTANTS), (1.0,) * 21
+# A PID run still passes the FTAC arguments (one compiled signature): placeholders of their types.
+_NO_FTAC = (0.0,) * len(CONSTANTS), SigSwitch(0.5, 1.0).kernel
 
 
 def _ftac_cycle(t, state, x_hat, xd, constants, switch, max_step):
