@@ -77,6 +77,28 @@ controller:
         a32: 6.0e-12
         # Adaptation gain Γ of the estimate D12; float >= 0
         D12: 1.0e-11
+    # How the ftac/adaptive law adapts: the paper's gradient laws (paper) or RLS identification of the plant from the sensors (identifying, docs/adaptation.md); one of 'paper', 'identifying'
+    adaptation: paper
+    # RLS plant identifier of the identifying adaptation (docs/adaptation.md)
+    identifier:
+      # Bandwidth ω of the load regression's filter ω²/(s+ω)² (rad/s); float > 0
+      load_bandwidth: 30.0
+      # Bandwidth ω of the motor regression's filter ω²/(s+ω)² (rad/s); float > 0
+      motor_bandwidth: 10.0
+      # Memory of the identifier while the data is informative (s); float > 0
+      forgetting_time: 4.0
+      # Relative std of the prior of J_m and i·k_d/J_l; float > 0
+      inertia_std: 0.2
+      # Relative std of the prior of C_m, C_l/J_l and the dead zone; float > 0
+      friction_std: 0.1
+      # Std of the motor regression's equation error (N·m); float > 0
+      torque_noise: 1.0
+      # Std of the load regression's equation error (rad/s²); float > 0
+      load_accel_noise: 1.0
+      # The identifier learns only while the filtered motor speed exceeds this (rad/s); float >= 0
+      min_motor_speed: 0.0
+      # Each identified value stays within [prior/bound, prior·bound]; float > 1
+      bound: 2.0
     # The controller's model of the plant: observer model and adaptive prior
     nominal:
       # Nominal driven-side (load) moment of inertia J_l, the controller's model (kg·m²); float > 0

@@ -37,13 +37,15 @@ def random_plants(count: int, seed: int) -> list[dict[str, float]]:
 
 
 def configs_for(kind: str, plants: list[dict[str, float]]) -> list[dict]:
-    return [load_rig_config(extra={**SHORT, "controller": {"controller_type": kind}, "plant": plant})
-            for plant in plants]
+    # "ftac_identifying": the FTAC with the identifying adaptation (its identifier compiled too).
+    controller = ({"controller_type": "ftac", "adaptation": "identifying"} if kind == "ftac_identifying"
+                  else {"controller_type": kind})
+    return [load_rig_config(extra={**SHORT, "controller": controller, "plant": plant}) for plant in plants]
 
 
-@pytest.mark.parametrize("kind", ["ftac", "adaptive", "pid"])
+@pytest.mark.parametrize("kind", ["ftac", "adaptive", "pid", "ftac_identifying"])
 def test_every_batch_run_follows_its_offline_run_within_1e_9_rad(kind: str) -> None:
-    plants = [{}] + random_plants(3, seed={"ftac": 1, "adaptive": 2, "pid": 3}[kind])
+    plants = [{}] + random_plants(3, seed={"ftac": 1, "adaptive": 2, "pid": 3, "ftac_identifying": 4}[kind])
     # Both plant hot loops: a sinusoidal disturbance, and a torque limit that clips.
     plants.append({"disturbance.kind": "sinusoidal", "disturbance.load_amplitude": 0.5,
                    "disturbance.motor_amplitude": 0.2, "disturbance.frequency": 7.0, "torque_limit": 40.0})
@@ -58,6 +60,10 @@ def test_every_batch_run_follows_its_offline_run_within_1e_9_rad(kind: str) -> N
         assert np.allclose(run.x, record.x, rtol=1e-9, atol=1e-9)
         assert np.allclose(run.u, record.u, rtol=1e-7, atol=1e-7)
         assert np.allclose(run.x1_measured, record.x1_measured, rtol=0, atol=1e-12)
+        if kind == "ftac_identifying":
+            assert np.allclose(run.identified, record.identified, rtol=1e-7, atol=0)
+        else:
+            assert run.identified is None and record.identified is None
     # The plants differ, so the runs do (the batch does not run one plant N times).
     assert len({round(float(r.x[-1, 0]), 9) for r in runs}) == len(runs)
 

@@ -172,6 +172,29 @@ def test_claims_hold_fail_and_are_not_checked_without_their_tests() -> None:
     assert evaluate_claims(claims, results)[2]["holds"] is None
 
 
+def test_an_above_claim_holds_only_at_or_over_its_bound() -> None:
+    (claim,) = parse_claims([{"text": "breaks", "kind": "above", "test": "a", "metric": "max_abs_e_ideal",
+                              "bound": 0.2}], ["a"], "s.yaml")
+    for value, holds in ((0.29, True), (0.2, True), (0.19, False)):
+        (entry,) = evaluate_claims([claim], {"a": _result({"max_abs_e_ideal": value})})
+        assert entry["holds"] is holds and entry["measured"] == value
+    assert evaluate_claims([claim], {})[0]["holds"] is None
+    with pytest.raises(CampaignError, match="bound"):
+        parse_claims([{"text": "x", "kind": "above", "test": "a", "metric": "max_abs_e_ideal"}], ["a"], "s.yaml")
+
+
+def test_the_adaptation_scenario_compares_both_laws_on_one_off_nominal_plant() -> None:
+    scenario = load_scenario("adaptation")
+    configs = configure_tests(scenario, scenario.tests)
+    plants = {repr(sorted(c["plant"].items())) for c in configs.values()}
+    table_1 = configure_tests(load_scenario("hil"), load_scenario("hil").tests[:1])["hil_2rad"]["plant"]
+    assert len(plants) == 1 and next(iter(configs.values()))["plant"]["J_m"] != table_1["J_m"]
+    laws = sorted(c["controller"]["adaptation"] for c in configs.values())
+    assert laws == ["identifying"] * 3 + ["paper"] * 3
+    kinds = {c.kind for c in scenario.claims}
+    assert {"below", "above", "reduction"} <= kinds
+
+
 # ------------------------------------------------------------------------------------------ command line
 @pytest.mark.parametrize("args, needle", [
     (["nosuch"], "unknown scenario 'nosuch'"),

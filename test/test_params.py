@@ -87,6 +87,10 @@ def test_schema_holds_exactly_the_rig_parameters():
                                                     "hall_pole_pairs", "push_rod_lead", "push_rod_span",
                                                     "push_rod_bits", "push_rod_noise_std")),
                   "pid.kp", "pid.ki", "pid.kd", "pid.integral_limit",
+                  "adaptation",
+                  *(f"identifier.{name}" for name in ("load_bandwidth", "motor_bandwidth", "forgetting_time",
+                                                      "inertia_std", "friction_std", "torque_noise",
+                                                      "load_accel_noise", "bound", "min_motor_speed")),
                   "clock_mode", "sensor_timeout", "diagnostics_period", "wait_for_recorder"}
     reference = {"profile", "amplitude", "period", "start", "slope", "final", "smoothing_sigma", "lead_in",
                  "duration", "clock_mode", "publish_rate", "wait_for_recorder"}

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from ehb_hil.bag import BagError
-from ehb_hil.bag.reader import FaultInterval, RunData, fault_windows
+from ehb_hil.bag.reader import FaultInterval, RunData, fault_windows, plant_parameters
 from ehb_hil.bag.settings import run_settings
 from ehb_hil.core.controllers.ftac import nominal_prior
 from ehb_hil.core.plant import PlantParams
@@ -105,6 +105,17 @@ def true_estimate_values(params: PlantParams | None = None) -> dict[str, float]:
     return {f"est_{name}": value for name, value in prior.items()}
 
 
+def recorded_plant(data: RunData) -> PlantParams | None:
+    """The true plant of a run, from the plant parameters its ``run.yaml`` recorded (None without)."""
+    parameters = plant_parameters(data.meta) if isinstance(data.meta, Mapping) else None
+    if not parameters:
+        return None
+    try:
+        return PlantParams(**{f: float(parameters[f]) for f in PlantParams.__dataclass_fields__ if f in parameters})
+    except (TypeError, ValueError):
+        return None
+
+
 def run_figures(data: RunData, out_dir: str | Path, *, score: Mapping[str, Any] | None = None,
                 params: PlantParams | None = None) -> dict[str, Path]:
     """Write the figures of one run.
@@ -118,7 +129,8 @@ def run_figures(data: RunData, out_dir: str | Path, *, score: Mapping[str, Any] 
     score : Mapping, optional, keyword-only
         Its :func:`~ehb_hil.bag.score.score_run` result, for titles.
     params : PlantParams, optional, keyword-only
-        The true plant for the estimates' reference lines (Table 1 if None).
+        The true plant for the estimates' reference lines (if None, the plant the run's ``run.yaml``
+        recorded, else Table 1).
 
     Returns
     -------
@@ -180,7 +192,7 @@ def run_figures(data: RunData, out_dir: str | Path, *, score: Mapping[str, Any] 
 
     estimates = [name for name in data.state if name.startswith("est_")]
     if estimates:
-        truth = true_estimate_values(params)
+        truth = true_estimate_values(params or recorded_plant(data))
         cols = 4
         rows = math.ceil(len(estimates) / cols)
         fig, axes = figure_grid(rows, cols, size=(12.0, 2.0 * rows + 0.6))

@@ -35,7 +35,7 @@ from ehb_hil.wire import decode_columns, joint_state_columns, trajectory_columns
 
 __all__ = ["DiagnosticRecord", "FAULTS_TOPIC", "FAULT_STATUS_PREFIX", "FaultInterval", "RunData",
            "REQUIRED_TOPICS", "decode_faults", "decode_joint_states", "decode_trajectories",
-           "fault_windows", "faults_from_parameters", "read_benchmark", "read_faults", "read_run"]
+           "fault_windows", "faults_from_parameters", "plant_parameters", "read_benchmark", "read_faults", "read_run"]
 
 #: Topics without which a bag cannot be scored.
 REQUIRED_TOPICS: tuple[str, ...] = (TRUTH_TOPIC, "/ehb/reference")
@@ -457,7 +457,7 @@ def read_faults(bag_dir: str | Path, *, fallback: bool = True) -> tuple[list[Fau
     if raw:
         return decode_faults(raw), "topic"
     if fallback:
-        parameters = _plant_parameters(_read_meta(path))
+        parameters = plant_parameters(_read_meta(path))
         if parameters and faults_from_parameters(parameters):
             return fault_windows(read_run(path)), "parameters"
     return [], "none"
@@ -563,7 +563,8 @@ def faults_from_parameters(parameters: Mapping[str, Any] | None, *, t: Any = Non
     return intervals
 
 
-def _plant_parameters(meta: Mapping[str, Any]) -> Mapping[str, Any] | None:
+def plant_parameters(meta: Mapping[str, Any]) -> Mapping[str, Any] | None:
+    """The ``plant`` node's parameters a run's ``run.yaml`` recorded (None if it did not)."""
     for key in ("parameters", "config"):  # run.yaml of the recorder, of an offline bag (synth)
         nodes = meta.get(key)
         if isinstance(nodes, Mapping) and isinstance(nodes.get("plant"), Mapping):
@@ -581,7 +582,7 @@ def fault_windows(data: RunData) -> list[FaultInterval]:
     """
     if data.faults or data.message_counts.get(FAULTS_TOPIC, 0):
         return list(data.faults)
-    parameters = _plant_parameters(data.meta) if isinstance(data.meta, Mapping) else None
+    parameters = plant_parameters(data.meta) if isinstance(data.meta, Mapping) else None
     if not parameters:
         return []
     origin = float(data.t[0]) if data.t.size else 0.0

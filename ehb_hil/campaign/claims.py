@@ -1,6 +1,6 @@
 """The paper's claims, stated in a scenario file and checked against the scored tests (no ROS).
 
-A claim is one of three kinds::
+A claim is one of four kinds::
 
     - text: "HIL test 1 (2 rad): max tracking error < 0.1 rad"
       source: "Section 5, Fig. 15"
@@ -8,6 +8,11 @@ A claim is one of three kinds::
       test: hil_2rad
       metric: max_abs_e_ideal
       bound: 0.1
+    - text: "the paper's law breaks the 6 rad limit on this plant"
+      kind: above            # metric(test) >= bound (a baseline that fails where the claim says)
+      test: off_6rad_paper
+      metric: max_abs_e_ideal
+      bound: 0.2
     - text: "ramp: FTAC's overshoot about 30 % below the adaptive controller's"
       kind: reduction        # 1 - metric(test) / metric(baseline) >= at_least
       test: exp2_ftac
@@ -41,7 +46,7 @@ from ehb_hil.params import show_value
 
 __all__ = ["Claim", "parse_claims", "settling_key", "evaluate_claims", "SETTLING_TIME"]
 
-KINDS = ("below", "reduction", "best")
+KINDS = ("below", "above", "reduction", "best")
 SETTLING_TIME = "settling_time"
 _KEYS = {"text", "source", "kind", "test", "baseline", "among", "metric", "x1", "band", "bound", "at_least",
          "paper"}
@@ -145,7 +150,7 @@ def parse_claims(value: Any, test_names: Sequence[str], where: str) -> tuple[Cla
                                  "metric": metric, "x1": x1, "band": band}
         if "paper" in raw:
             claim["paper"] = _number(raw["paper"], f"{spot}.paper")
-        if kind == "below":
+        if kind in ("below", "above"):
             claim["bound"] = _number(raw.get("bound"), f"{spot}.bound")
         elif kind == "reduction":
             claim["baseline"] = known(raw.get("baseline"), "baseline")
@@ -219,6 +224,12 @@ def evaluate_claims(claims: Sequence[Claim], results: Mapping[str, Mapping[str, 
             entry.update(measured=value, holds=value < claim.bound,
                          measured_text=f"{_fmt(value)} (bound {claim.bound:g})",
                          why=f"{claim.metric_key} = {_fmt(value)} {'<' if value < claim.bound else '≥'} "
+                             f"{claim.bound:g}")
+        elif claim.kind == "above":
+            value = values[claim.test]
+            entry.update(measured=value, holds=value >= claim.bound,
+                         measured_text=f"{_fmt(value)} (bound {claim.bound:g})",
+                         why=f"{claim.metric_key} = {_fmt(value)} {'≥' if value >= claim.bound else '<'} "
                              f"{claim.bound:g}")
         elif claim.kind == "reduction":
             value, base = values[claim.test], values[claim.baseline]

@@ -44,9 +44,12 @@ from ehb_hil.core.controllers.ftac import FiniteTimeAdaptiveController, integrat
 from ehb_hil.core.controllers.base import SigSwitch, integration_interval
 from ehb_hil.core.controllers.pid import LoadAnglePid, pid_step
 from ehb_hil.core.faults import FaultSchedule
+from ehb_hil.core.identifier import (
+    PlantIdentifier, identified_values, identifier_update, law_estimates, observer_model,
+)
 from ehb_hil.core.observer import observer_update
 from ehb_hil.core.offline import run_metrics
-from ehb_hil.core.plant import rk4_held_torque, rk4_held_torque_sinusoidal
+from ehb_hil.core.plant import PlantParams, rk4_held_torque, rk4_held_torque_sinusoidal
 from ehb_hil.core.sensors import (
     displacement_to_angle, hall_measure, push_rod_displacement, push_rod_initial_state, push_rod_measure,
 )
@@ -76,6 +79,9 @@ class BatchRun:
     r: NDArray[np.float64]
     profile_start: float
     stopped_early: bool
+    #: The identifying adaptation's estimates at the run's end (:data:`~ehb_hil.core.identifier.IDENTIFIED`
+    #: order, SI), None for the other laws.
+    identified: tuple[float, ...] | None = None
 
     def metrics(self) -> dict[str, dict[str, float | bool | None]]:
         """The run metrics for the true x1 and the measured one, as :meth:`RunRecord.metrics`."""
@@ -141,12 +147,16 @@ _N_ESTIMATES = len(ESTIMATES)
 _LAW_STATE = 2 + _N_ESTIMATES + _N_OUTPUTS
 # A PID run still passes the FTAC arguments (one compiled signature): placeholders of their types.
 _NO_FTAC = (0.0,) * len(CONSTANTS), SigSwitch(0.5, 1.0).kernel
+# A run without the identifying adaptation passes an identifier's arguments too (same reason).
+_NO_IDENTIFIER = PlantIdentifier(PlantParams(), 1e-3, 1)
 
 
-def _ftac_cycle(t, state, x_hat, xd, constants, switch, max_step):
+def _ftac_cycle(t, state, x_hat, xd, constants, switch, max_step, identifying, identifier, identifier_constants):
     """:meth:`FiniteTimeAdaptiveController.step` on an array state (see ``_LAW_STATE``)."""
     estimates = state[2:2 + _N_ESTIMATES]
-    if state[0] != 0.0:
+    if identifying:
+        law_estimates(identifier, identifier_constants, estimates)
+    elif state[0] != 0.0:
         integrate_estimates(estimates, state[2 + _N_ESTIMATES:], integration_interval(t, state[1], max_step))
     state[0] = 1.0
     state[1] = t
@@ -165,16 +175,18 @@ def _pid_cycle(t, state, x_hat, xd, constants):
     return u
 
 
-def _closed_loop(law_kind, law_constants, switch, max_step, pid_constants, table, dt, lead, plant_kind,
-                 plant_coefficients, substeps, limit, hall_constants, rod_constants, noise, rod_state, law_state,
-                 observer_model, observer_substeps, gain, gap_gain, use_gap, observer_delay, x_out, u_out,
-                 x1m_out, length, stopped):
+def _closed_loop(law_kind, law_constants, switch, max_step, pid_constants, identifying, identifier_constants,
+                 identifier_state, table, dt, lead, plant_kind, plant_coefficients, substeps, limit, hall_constants,
+                 rod_constants, noise, rod_state, law_state, nominal_model, observer_substeps, gain, gap_gain,
+                 use_gap, observer_delay, x_out, u_out, x1m_out, length, stopped):
     """The offline runner's loop for every run of a batch (compiled by :func:`_jit`; see the module)."""
     n = table.shape[0]
     burst = np.zeros(0)
     for run_index in range(plant_coefficients.shape[0]):
         c = plant_coefficients[run_index]
         state = law_state[run_index]
+        identifier = identifier_state[run_index]
+        model = nominal_model
         rod = rod_state[run_index]
         rod_c = rod_constants[run_index]
         size = int(rod_c[1]) + 1
@@ -201,18 +213,22 @@ def _closed_loop(law_kind, law_constants, switch, max_step, pid_constants, table
             ok = hall - hall == 0.0 and x1m - x1m == 0.0
             if ok:
                 e1, e2, e3, e4, ed = observer_update(e1, e2, e3, e4, ed, chain, predict, u_prev, hall, x1m,
-                                                     observer_model, observer_substeps, gain, gap_gain,
-                                                     use_gap)
+                                                     model, observer_substeps, gain, gap_gain, use_gap)
                 predict = True
                 ok = (e1 - e1) + (e2 - e2) + (e3 - e3) + (e4 - e4) == 0.0
             if ok:
                 if law_kind == _LAW_PID:
                     u = _pid_cycle(t, state, (e1, e2, e3, e4), xd, pid_constants)
                 else:
-                    u = _ftac_cycle(t, state, (e1, e2, e3, e4), xd, law_constants, switch, max_step)
+                    if identifying:
+                        identifier_update(identifier, t, u_prev, hall, x1m, identifier_constants)
+                    u = _ftac_cycle(t, state, (e1, e2, e3, e4), xd, law_constants, switch, max_step, identifying,
+                                    identifier, identifier_constants)
                 if u - u != 0.0:
                     u = 0.0
                     ok = False
+                elif identifying:
+                    model = observer_model(identifier, identifier_constants, nominal_model)
             x_out[run_index, k, 0] = x1
             x_out[run_index, k, 1] = x2
             x_out[run_index, k, 2] = x3
@@ -256,6 +272,9 @@ class _Group:
     max_step: float
     pid_constants: tuple[float, ...]
     law_state: NDArray[np.float64]
+    identifying: bool
+    identifier_constants: tuple[float, ...]
+    identifier_state: NDArray[np.float64]
 
 
 _GROUPS: dict[str, _Group] = {}
@@ -271,10 +290,13 @@ def _group(key: str, config: Mapping[str, Mapping[str, Any]]) -> _Group:
     n = len(table)
     grid = np.array([table.sample(k) for k in range(n)], dtype=float).reshape(n, 6)
     state = np.zeros(_LAW_STATE)
+    identifier = _NO_IDENTIFIER
     if isinstance(law, FiniteTimeAdaptiveController):
         kind, (constants, switch), max_step = _LAW_FTAC, (law.law_constants, law.switch.kernel), law.max_step
         pid = (0.0, 0.0, 0.0, 1.0, 1.0)
         state[2:2 + _N_ESTIMATES] = law.prior
+        if law.identifier is not None:
+            identifier = law.identifier
     elif isinstance(law, LoadAnglePid):
         kind, (constants, switch), max_step, pid = _LAW_PID, _NO_FTAC, 1.0, law.kernel_constants
     else:
@@ -283,7 +305,9 @@ def _group(key: str, config: Mapping[str, Mapping[str, Any]]) -> _Group:
         _GROUPS.pop(next(iter(_GROUPS)))
     _GROUPS[key] = _Group(dt=table.dt, grid=grid, lead=rig.push_rod_lead, profile_start=rig.profile_start,
                           observer=rig.observer.kernel_constants(), law_kind=kind, law_constants=constants,
-                          switch=switch, max_step=max_step, pid_constants=pid, law_state=state)
+                          switch=switch, max_step=max_step, pid_constants=pid, law_state=state,
+                          identifying=identifier is not _NO_IDENTIFIER, identifier_constants=identifier.constants,
+                          identifier_state=np.array(identifier.initial_state(), dtype=float))
     return _GROUPS[key]
 
 
@@ -349,19 +373,22 @@ def run_batch(configs: Sequence[Mapping[str, Mapping[str, Any]]]) -> list[BatchR
         noise[i, :values.size] = values
     rod_state = np.tile(np.array(push_rod_initial_state(), dtype=float), (m, 1))
     law_state = np.tile(group.law_state, (m, 1))
+    identifier_state = np.tile(group.identifier_state, (m, 1))
     x_out = np.zeros((m, n, 4))
     u_out = np.zeros((m, n))
     x1m_out = np.zeros((m, n))
     length = np.zeros(m, dtype=np.int64)
     stopped = np.zeros(m, dtype=np.bool_)
     _jit(_closed_loop)(group.law_kind, group.law_constants, group.switch, group.max_step, group.pid_constants,
-                       grid, dt, group.lead, kinds, coefficients, substeps, limit, hall_constants, rod_constants,
+                       group.identifying, group.identifier_constants, identifier_state, grid, dt, group.lead, kinds, coefficients, substeps, limit, hall_constants, rod_constants,
                        noise, rod_state, law_state, *group.observer, x_out, u_out, x1m_out, length, stopped)
     t = np.arange(n) * dt
     runs = []
     for i in range(m):
         k = int(length[i])
+        identified = (identified_values(identifier_state[i], group.identifier_constants) if group.identifying
+                      else None)
         runs.append(BatchRun(t=t[:k], x=x_out[i, :k], x1_measured=x1m_out[i, :k], u=u_out[i, :k],
                              x_d=grid[:k, 0], r=grid[:k, 5], profile_start=group.profile_start,
-                             stopped_early=bool(stopped[i])))
+                             stopped_early=bool(stopped[i]), identified=identified))
     return runs

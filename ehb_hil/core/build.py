@@ -14,6 +14,7 @@ from ehb_hil.core.controllers.base import ControlLaw
 from ehb_hil.core.controllers.ftac import ESTIMATES, FiniteTimeAdaptiveController, FtacGains, nominal_prior
 from ehb_hil.core.controllers.pid import LoadAnglePid, PidGains
 from ehb_hil.core.faults import FaultInjector, FaultSchedule, FaultyHall, FaultyPlant, FaultyPushRod
+from ehb_hil.core.identifier import IdentifierSettings, PlantIdentifier
 from ehb_hil.core.observer import TwoMassObserver
 from ehb_hil.core.offline import Rig
 from ehb_hil.core.plant import Disturbance, Plant, PlantParams, make_disturbance
@@ -104,13 +105,27 @@ def ftac_gains(controller: Params) -> FtacGains:
 
 
 def build_law(controller: Params) -> ControlLaw:
-    """The law named by ``controller_type``: ftac, adaptive (ftac without λ terms) or pid."""
+    """The law named by ``controller_type``: ftac, adaptive (ftac without λ terms) or pid; the ftac and
+    adaptive laws adapt as ``adaptation`` says (the paper's gradient laws, or an identifier)."""
     kind = controller["controller_type"]
     if kind == "pid":
         return LoadAnglePid(PidGains(kp=controller["pid.kp"], ki=controller["pid.ki"], kd=controller["pid.kd"],
                                      integral_limit=controller["pid.integral_limit"]))
-    prior = nominal_prior(nominal_params(controller).state_form_coefficients())
-    return FiniteTimeAdaptiveController(ftac_gains(controller), prior, finite_time=(kind == "ftac"))
+    nominal = nominal_params(controller)
+    prior = nominal_prior(nominal.state_form_coefficients())
+    identifier = None
+    if controller["adaptation"] == "identifying":
+        identifier = PlantIdentifier(nominal, 1.0 / controller["control_rate"],
+                                     controller["observer.push_rod_delay_steps"],
+                                     settings=identifier_settings(controller))
+    return FiniteTimeAdaptiveController(ftac_gains(controller), prior, finite_time=(kind == "ftac"),
+                                        identifier=identifier)
+
+
+def identifier_settings(controller: Params) -> IdentifierSettings:
+    names = ("load_bandwidth", "motor_bandwidth", "forgetting_time", "inertia_std", "friction_std",
+             "torque_noise", "load_accel_noise", "bound", "min_motor_speed")
+    return IdentifierSettings(**{n: controller["identifier." + n] for n in names})
 
 
 def build_rig(config: Mapping[str, Params]) -> Rig:

@@ -57,13 +57,17 @@ class ControlGuard:
         Resets after a non-finite estimate or torque.
     """
 
-    __slots__ = ("observer", "law", "u_prev", "started", "observer_resets", "law_resets", "_dt", "_delay_steps")
+    __slots__ = ("observer", "law", "u_prev", "started", "observer_resets", "law_resets", "_dt", "_delay_steps",
+                 "_identifier")
 
     def __init__(self, observer: TwoMassObserver, law: ControlLaw, dt: float) -> None:
         self.observer = observer
         self.law = law
         self._dt = dt
         self._delay_steps = observer.push_rod_delay_steps
+        #: The law's plant identifier (``identifying`` adaptation): fed each measured cycle, and the
+        #: observer predicts with what it has identified.
+        self._identifier = getattr(law, "identifier", None)
         self.u_prev = 0.0
         self.started = False
         self.observer_resets = 0
@@ -119,6 +123,7 @@ class ControlGuard:
                 and not any(f[0] == "reference" for f in faults):
             faults.append(("reference", NAN, reference_what))
         observer = self.observer
+        measured = hall_ok and rod_ok  # the identifier takes real samples only, never stand-ins
         if hall_ok or rod_ok or self.started:
             if not (hall_ok and rod_ok):
                 hall, x1m = self._predicted_measurements(hall, hall_ok, x1m, rod_ok)
@@ -135,12 +140,18 @@ class ControlGuard:
         if faults:
             u = 0.0
         else:
+            identifier = self._identifier
+            if identifier is not None and measured:
+                identifier.update(t, self.u_prev, hall, x1m)
             u = self.law.step(t, x_hat, xd)
             if u - u != 0.0:
                 self.law.reset()
                 self.law_resets += 1
                 faults.append(("law", NAN, "non-finite torque, reset"))
                 u = 0.0
+            elif identifier is not None:
+                # The next prediction uses the plant identified so far (the gain stays the nominal one).
+                observer.set_model(identifier.observer_model(observer.nominal_model))
         self.u_prev = u
         return u, x_hat
 

@@ -330,8 +330,9 @@ class TwoMassObserver:
         self._motor_inv_inertia = 1.0 / float(nominal.J_m)
         self._motor_damping = float(nominal.C_m) / float(nominal.J_m)
         self._contact_gain = self._gain_rows(self._contact_design)
-        self._model = (self._dt, ratio, self._k_d, self._beta_l, self._beta_r, self._load_torque_gain,
-                       self._load_damping, self._motor_inv_inertia, self._motor_damping)
+        self._nominal_model = (self._dt, ratio, self._k_d, self._beta_l, self._beta_r, self._load_torque_gain,
+                               self._load_damping, self._motor_inv_inertia, self._motor_damping)
+        self._model = self._nominal_model
         self._gap_gain = self._gain_rows(self._gap_design) if self._gap_design is not None else None
         self.reset()
 
@@ -415,8 +416,25 @@ class TwoMassObserver:
         """The constants :func:`observer_update` takes after the inputs, then the chain's length:
         (model, substeps, gain, gap gain, use_gap, push_rod_delay_steps)."""
         gap = self._gap_gain
-        return (self._model, self._substeps, self._contact_gain, self._contact_gain if gap is None else gap,
+        return (self._nominal_model, self._substeps, self._contact_gain, self._contact_gain if gap is None else gap,
                 gap is not None, self._delay_steps)
+
+    @property
+    def nominal_model(self) -> tuple[float, ...]:
+        """The prediction model of the nominal plant: (dt, i, k_d, β_l, β_r, i/J_l, C_l/J_l, 1/J_m, C_m/J_m)."""
+        return self._nominal_model
+
+    @property
+    def model(self) -> tuple[float, ...]:
+        """The prediction model in use (:attr:`nominal_model`'s layout)."""
+        return self._model
+
+    def set_model(self, model: tuple[float, ...]) -> None:
+        """Predict with ``model`` (an identified plant, :attr:`nominal_model`'s layout) from the next
+        update on; the gain stays the nominal design's. :meth:`reset` goes back to the nominal model."""
+        if len(model) != len(self._nominal_model) or model[0] != self._dt or model[1] != self._ratio:
+            raise ValueError(f"set_model needs (dt, i, ...) of this observer's layout, got {model!r}")
+        self._model = model
 
     @property
     def estimate(self) -> tuple[float, float, float, float]:
@@ -453,6 +471,7 @@ class TwoMassObserver:
         self._disturbance = 0.0
         self._chain = [values[0]] * self._delay_steps
         self._predict_next = False
+        self._model = self._nominal_model
 
     def update(self, u_prev: float, hall_angle: float, push_rod_angle: float) -> tuple[float, float, float, float]:
         """Advance one sample: predict over the last period with `u_prev` held, then correct.

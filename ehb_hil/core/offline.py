@@ -77,6 +77,9 @@ class RunRecord:
     telemetry_labels: tuple[str, ...]
     profile_start: float
     stopped_early: bool
+    #: The identifying adaptation's estimates at the end (:data:`~ehb_hil.core.identifier.IDENTIFIED`
+    #: order, SI), None for the other laws.
+    identified: tuple[float, ...] | None = None
 
     def metrics(self, **options) -> dict[str, dict[str, float | bool | None]]:
         """The run metrics for the true x1 and for the x1 the rig measures (push rod)."""
@@ -124,6 +127,7 @@ def run_closed_loop(rig: Rig, *, divergence_angle: float = 1.0e3) -> RunRecord:
     guard.reset()
     lead = rig.push_rod_lead
     labels = tuple(law.telemetry_labels)
+    identifier = getattr(law, "identifier", None)
 
     rows = []
     faults: list[Fault] = []  # no transport here: any entry is a divergence
@@ -148,4 +152,5 @@ def run_closed_loop(rig: Rig, *, divergence_angle: float = 1.0e3) -> RunRecord:
         t=data[:, 0], x=data[:, 1:5], x_hat=data[:, 5:9], xd=data[:, 9:14], r=data[:, 14],
         u=data[:, 15], hall=data[:, 16], push_rod=data[:, 17], x1_measured=data[:, 18],
         transmitted=data[:, 19], telemetry=data[:, 20:], telemetry_labels=labels,
-        profile_start=rig.profile_start, stopped_early=stopped)
+        profile_start=rig.profile_start, stopped_early=stopped,
+        identified=identifier.identified() if identifier is not None else None)

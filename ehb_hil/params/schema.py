@@ -85,6 +85,7 @@ FTAC_ESTIMATES: tuple[str, ...] = tuple(FTAC_GAMMA_DEFAULTS)
 
 _DISTURBANCE_KINDS = ("none", "sinusoidal", "proportional")
 _CONTROLLER_TYPES = ("ftac", "adaptive", "pid")
+_ADAPTATIONS = ("paper", "identifying")
 _PROFILES = ("half_sine", "ramp", "raised_cosine", "step")
 _CLOCK_MODES = ("lockstep", "realtime")
 
@@ -220,6 +221,23 @@ _CONTROLLER_SPECS: list[ParamSpec] = [
     _non_negative("ftac.leakage_lambda", 0.05, "Finite-time leakage rate towards the prior (1/s)", "1/s"),
     *(_non_negative(f"ftac.gamma.{name}", gain, f"Adaptation gain Γ of the estimate {name}")
       for name, gain in FTAC_GAMMA_DEFAULTS.items()),
+    _choice("adaptation", "paper", _ADAPTATIONS,
+            "How the ftac/adaptive law adapts: the paper's gradient laws (paper) or RLS identification "
+            "of the plant from the sensors (identifying, docs/adaptation.md)"),
+    _positive("identifier.load_bandwidth", 30.0, "Bandwidth ω of the load regression's filter ω²/(s+ω)² (rad/s)",
+              "rad/s"),
+    _positive("identifier.motor_bandwidth", 10.0,
+              "Bandwidth ω of the motor regression's filter ω²/(s+ω)² (rad/s)", "rad/s"),
+    _positive("identifier.forgetting_time", 4.0, "Memory of the identifier while the data is informative (s)", "s"),
+    _positive("identifier.inertia_std", 0.2, "Relative std of the prior of J_m and i·k_d/J_l"),
+    _positive("identifier.friction_std", 0.1, "Relative std of the prior of C_m, C_l/J_l and the dead zone"),
+    _positive("identifier.torque_noise", 1.0, "Std of the motor regression's equation error (N·m)", "N·m"),
+    _positive("identifier.load_accel_noise", 1.0, "Std of the load regression's equation error (rad/s²)",
+              "rad/s²"),
+    _non_negative("identifier.min_motor_speed", 0.0,
+                  "The identifier learns only while the filtered motor speed exceeds this (rad/s)", "rad/s"),
+    ParamSpec("identifier.bound", 2.0, "Each identified value stays within [prior/bound, prior·bound]",
+              minimum=1.0, min_inclusive=False),
     *_physical_specs("nominal.", _NOMINAL_CONSTANTS, nominal=True),
     _positive("observer.load_accel_noise", 3.0,
               "Std of the unmodelled load acceleration in the observer's process noise (rad/s²)", "rad/s²"),
@@ -307,6 +325,7 @@ GROUP_DESCRIPTIONS: dict[tuple[str, str], str] = {
     ("plant", "push_rod"): "PWM push-rod displacement sensor (driven-side angle x1 through the ball screw)",
     ("controller", "ftac"): "Finite-time adaptive controller (paper Section 3)",
     ("controller", "ftac.gamma"): "Adaptation gains Γ of the 17 estimates",
+    ("controller", "identifier"): "RLS plant identifier of the identifying adaptation (docs/adaptation.md)",
     ("controller", "nominal"): "The controller's model of the plant: observer model and adaptive prior",
     ("controller", "observer"): "Kalman observer of (θl, θl', θm, θm') from the Hall and push-rod readings",
     ("controller", "pid"): "PID baseline on the load angle",

@@ -18,18 +18,23 @@ from typing import Any, Callable
 import numpy as np
 
 from ehb_hil.bag.score import Thresholds, check_metrics, failed_checks_text
-from ehb_hil.core.build import build_rig
+from ehb_hil.core.build import build_rig, plant_params
+from ehb_hil.core.identifier import IDENTIFIED, true_identified
 from ehb_hil.core.metrics import METRIC_NAMES
 from ehb_hil.core.batch import BatchRun, batch_supported, group_key, run_batch
 from ehb_hil.core.offline import RunRecord, run_closed_loop
 from ehb_hil.params import merge_layers
 
-__all__ = ["METRIC_COLUMNS", "BOOL_METRICS", "Evaluate", "RUNNERS", "evaluate_chunk", "evaluate_chunk_batch",
+__all__ = ["METRIC_COLUMNS", "IDENTIFICATION_COLUMNS", "BOOL_METRICS", "Evaluate", "RUNNERS", "evaluate_chunk", "evaluate_chunk_batch",
            "evaluate_run", "flatten_metrics",
            "limit_margin", "main_metric", "run_record", "trace"]
 
-#: The metric columns of a row, ``true.<metric>`` then ``measured.<metric>``.
-METRIC_COLUMNS: tuple[str, ...] = tuple(f"{key}.{name}" for key in ("true", "measured") for name in METRIC_NAMES)
+#: The identifying adaptation's relative estimation error at the end of the run, (estimate − true)/true,
+#: per identified quantity (null for the other laws).
+IDENTIFICATION_COLUMNS: tuple[str, ...] = tuple(f"identified.{name}_error" for name in IDENTIFIED)
+#: The metric columns of a row, ``true.<metric>`` then ``measured.<metric>``, then the identification's.
+METRIC_COLUMNS: tuple[str, ...] = tuple(
+    f"{key}.{name}" for key in ("true", "measured") for name in METRIC_NAMES) + IDENTIFICATION_COLUMNS
 #: The metric columns that hold booleans.
 BOOL_METRICS: frozenset[str] = frozenset(c for c in METRIC_COLUMNS if c.endswith(".diverged"))
 #: What an engine calls per chunk: (base configuration, overrides per run, thresholds) -> rows.
@@ -105,13 +110,18 @@ def evaluate_run(base_config: Mapping[str, Mapping[str, Any]], overrides: Mappin
     ``failed_checks``; a diverged run fails its ``diverged`` check.
     """
     try:
-        return _scored_row(run_record(base_config, overrides), thresholds)
+        config = merge_layers(base_config, overrides)
+        with np.errstate(all="ignore"):  # a diverging run overflows on its way to the divergence stop
+            record = run_closed_loop(build_rig(config))
+        return _scored_row(record, thresholds, config)
     except Exception as exc:  # one bad run must not lose the sweep: it is a failed row
         return _error_row(exc)
 
 
-def _scored_row(record: RunRecord | BatchRun, thresholds: Thresholds) -> dict[str, Any]:
-    """The row of a run that ran (offline or in a batch): its metrics checked against the limits."""
+def _scored_row(record: RunRecord | BatchRun, thresholds: Thresholds,
+                config: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+    """The row of a run that ran (offline or in a batch): its metrics checked against the limits, and
+    the identifying adaptation's final estimates against the true plant of ``config``."""
     metrics = record.metrics()
     finite_r = record.r[np.isfinite(record.r)]
     amplitude = float(np.max(np.abs(finite_r))) if finite_r.size else 0.0
@@ -119,6 +129,10 @@ def _scored_row(record: RunRecord | BatchRun, thresholds: Thresholds) -> dict[st
     row = flatten_metrics(metrics)
     row.update({"passed": all(c["passed"] for c in checks), "failed_checks": failed_checks_text(checks),
                 "margin": limit_margin(checks)})
+    identified = record.identified
+    truth = true_identified(plant_params(config["plant"])) if identified is not None else None
+    for name, column in zip(IDENTIFIED, IDENTIFICATION_COLUMNS):
+        row[column] = None if truth is None or record.stopped_early else identified[IDENTIFIED.index(name)] / truth[name] - 1.0
     return row
 
 
@@ -177,8 +191,8 @@ def evaluate_chunk_batch(base_config: Mapping[str, Mapping[str, Any]],
         try:
             with np.errstate(all="ignore"):
                 runs = run_batch([config for _, config in members])
-            for (index, _), run in zip(members, runs):
-                rows[index] = _scored_row(run, thresholds)
+            for (index, config), run in zip(members, runs):
+                rows[index] = _scored_row(run, thresholds, config)
         except Exception:  # e.g. one plant the core refuses: each run offline, with its own error row
             for index, _ in members:
                 rows[index] = evaluate_run(base_config, overrides_list[index], thresholds)

@@ -63,6 +63,13 @@ def render_report(summary: Mapping[str, Any], base: Path) -> str:
     quantile_rows = [[name, q["count"], *(_cell(q[k]) for k in ("min", "p5", "p50", "p95", "p99", "max"))]
                      for name, q in summary["quantiles"].items()]
     lines += [*_table(["metric", "runs", "min", "p5", "p50", "p95", "p99", "max"], quantile_rows), ""]
+    identification = summary.get("identification")
+    if identification:
+        lines += ["## Identification", "", f"Runs whose final estimate is within {identification['within']:.0%} "
+                  "of the true plant's value (identifying adaptation; `identified.<name>_error` in the runs).", "",
+                  *_table(["quantity", "runs", "within", "share"], [
+                      [name, v["runs"], v["within"], f"{v['share']:.1%}"]
+                      for name, v in identification["parameters"].items()]), ""]
     lines += _worst(f"Worst runs by {main['name']}", summary["worst"]["by_metric"], keys, main["name"])
     lines += _worst("Worst runs by limit margin", summary["worst"]["by_margin"], keys, "margin")
     if summary.get("grid"):

@@ -22,12 +22,12 @@ from ehb_hil.campaign.summary import json_safe
 from ehb_hil.campaign.summary import write_summary as write_json
 from ehb_hil.params.lookup import spec_of
 from ehb_hil.sweep import SweepError
-from ehb_hil.sweep.evaluate import BOOL_METRICS, METRIC_COLUMNS
+from ehb_hil.sweep.evaluate import BOOL_METRICS, IDENTIFICATION_COLUMNS, METRIC_COLUMNS
 from ehb_hil.sweep.plan import RunPlan
 from ehb_hil.sweep.spec import Axis, SweepSpec
 
 __all__ = ["QUANTILES", "assemble_rows", "schema", "write_runs", "read_runs", "quantiles", "metric_quantiles",
-           "worst_runs", "grid_table", "summarize", "write_summary"]
+           "worst_runs", "grid_table", "identification_summary", "summarize", "write_summary"]
 
 #: The quantiles of each metric in ``summary.json``: name -> q.
 QUANTILES: dict[str, float] = {"min": 0.0, "p5": 0.05, "p50": 0.5, "p95": 0.95, "p99": 0.99, "max": 1.0}
@@ -161,11 +161,25 @@ def summarize(spec: SweepSpec, rows: Sequence[Mapping[str, Any]], nominal: Mappi
         "passed": passed, "failed": len(rows) - passed, "pass_rate": passed / len(rows) if rows else None,
         "nominal": dict(nominal),
         "quantiles": metric_quantiles(rows),
+        "identification": identification_summary(rows),
         "worst": {"by_metric": worst_runs(rows, spec.axes, metric, worst_count),
                   "by_margin": worst_runs(rows, spec.axes, "margin", worst_count, largest=False)},
         "grid": grid_table(rows, spec.grid_axes, metric),
         "timing": dict(timing),
     }
+
+
+def identification_summary(rows: Sequence[Mapping[str, Any]], *, within: float = 0.1) -> dict[str, Any] | None:
+    """Per identified quantity, the share of runs whose final estimate is within ``within`` (relative)
+    of the true plant's value, over the runs that identified (None if no run did)."""
+    shares = {}
+    for column in IDENTIFICATION_COLUMNS:
+        errors = [float(r[column]) for r in rows if r.get(column) is not None]
+        if errors:
+            good = sum(1 for e in errors if math.isfinite(e) and abs(e) <= within)
+            shares[column.split(".", 1)[1].removesuffix("_error")] = {"runs": len(errors), "within": good,
+                                                                     "share": good / len(errors)}
+    return {"within": within, "parameters": shares} if shares else None
 
 
 def write_summary(summary: Mapping[str, Any], path: Path) -> Path:

@@ -20,10 +20,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
-from typing import Mapping, Sequence
+from typing import TYPE_CHECKING, Mapping, Sequence
 
 from ehb_hil.core.controllers._ftac_law import CONSTANTS, ESTIMATES, OUTPUTS, law
 from ehb_hil.core.controllers.base import SigSwitch, integration_interval
+
+if TYPE_CHECKING:
+    from ehb_hil.core.identifier import PlantIdentifier
 
 __all__ = ["ESTIMATES", "FtacGains", "FiniteTimeAdaptiveController", "integrate_estimates", "nominal_prior"]
 
@@ -106,6 +109,12 @@ class FtacGains:
             if not math.isfinite(value) or value < 0.0:
                 raise ValueError(f"gamma.{name} must be ≥ 0, got {value!r}")
 
+    def without_gradient_laws(self) -> FtacGains:
+        """The same gains with every adaptation gain Γ and both leakage rates zero (estimates held)."""
+        return FtacGains(**{**{f.name: getattr(self, f.name) for f in fields(self)},
+                            "leakage_sigma": 0.0, "leakage_lambda": 0.0,
+                            "gamma": dict.fromkeys(ESTIMATES, 0.0)})
+
     def without_finite_time(self) -> FtacGains:
         """The adaptive baseline: the same gains with every λ set to zero."""
         return FtacGains(**{**{f.name: getattr(self, f.name) for f in fields(self)},
@@ -138,13 +147,24 @@ class FiniteTimeAdaptiveController:
     max_step : float, optional
         Longest interval (s) the estimates are integrated over in one call; a stalled caller
         must not make them jump.
+    identifier : PlantIdentifier, optional
+        The ``identifying`` adaptation (:mod:`ehb_hil.core.identifier`): the 17 estimates are the
+        identified plant's at each step, the gradient laws and the leakage are off. The caller
+        (:class:`~ehb_hil.core.guard.ControlGuard`) feeds it the measurements. None: the paper's
+        gradient laws.
     """
 
     def __init__(self, gains: FtacGains, prior: Mapping[str, float], *, finite_time: bool = True,
-                 max_step: float = 0.01) -> None:
+                 max_step: float = 0.01, identifier: PlantIdentifier | None = None) -> None:
         if not finite_time:
             gains = gains.without_finite_time()
+        if identifier is not None:
+            # The estimates come from the identifier each step: the gradient laws and their leakage are off.
+            gains = gains.without_gradient_laws()
         self.name = "ftac" if finite_time else "adaptive"
+        #: The ``identifying`` adaptation's identifier, None for the paper's gradient laws.
+        self.identifier = identifier
+        self.adaptation = "paper" if identifier is None else "identifying"
         self.gains = gains
         missing = set(ESTIMATES) - set(prior)
         if missing:
@@ -173,8 +193,10 @@ class FiniteTimeAdaptiveController:
         self.reset()
 
     def reset(self) -> None:
-        """Estimates back to the prior; forget the last call time."""
+        """Estimates back to the prior (the identifier's too); forget the last call time."""
         self.estimates = list(self.prior)
+        if self.identifier is not None:
+            self.identifier.reset()
         self._t_last: float | None = None
         self.last_output: tuple[float, ...] = (0.0,) * len(OUTPUTS)
 
@@ -190,7 +212,9 @@ class FiniteTimeAdaptiveController:
         The estimates are integrated (forward Euler) over the time since the previous call with the
         rates of that call, so the torque returned uses the estimates valid at ``t``.
         """
-        if self._t_last is not None:
+        if self.identifier is not None:
+            self.identifier.fill_law_estimates(self.estimates)
+        elif self._t_last is not None:
             integrate_estimates(self.estimates, self.last_output,
                                 integration_interval(t, self._t_last, self.max_step))
         self._t_last = t
