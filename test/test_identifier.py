@@ -118,10 +118,12 @@ def test_the_guard_hands_the_identified_plant_to_the_observer_and_a_reset_restor
     assert model[7] == pytest.approx(1.0 / j_m) and model[8] == pytest.approx(c_m / j_m)
     assert model[5] * model[2] == pytest.approx(a1) and model[6] == pytest.approx(a3)
     # the law's 17 estimates are the identified plant's (k_d at the prior)
-    k_d = nominal_params(config["controller"]).k_d
-    estimates = dict(zip(ESTIMATES, rig.law.estimates))
-    assert estimates["tau2"] == pytest.approx(j_m) and estimates["tau1"] == pytest.approx(1.0 / a1)
-    assert estimates["a2"] == pytest.approx(20.0 * a1) and estimates["b2"] == pytest.approx(k_d / j_m)
+    nominal = nominal_params(config["controller"])
+    k_d, width, i = nominal.k_d, max(nominal.beta_l, nominal.beta_r), nominal.gear_ratio
+    expected = {"tau1": 1.0 / a1, "a2": i * a1, "a3": a3, "D1": a1 * width, "a1": a1, "a21": i * a1,
+                "a31": a3, "D11": a1 * width, "tau2": j_m, "b1": i * k_d / j_m, "b2": k_d / j_m, "b3": c_m / j_m,
+                "D2": k_d * width / j_m, "a11": a1, "a22": i * a1, "a32": a3, "D12": a1 * width}
+    assert dict(zip(ESTIMATES, rig.law.estimates)) == pytest.approx(expected, rel=1e-12)
     observer.reset()
     rig.law.reset()
     assert observer.model == observer.nominal_model

@@ -19,6 +19,11 @@ What happens while an input is missing, stale or not finite, and why:
   zero the velocities of a moving load) or from a state frozen at the start of the gap.
 * A non-finite estimate resets the observer; a non-finite torque resets the law (estimates back to
   the prior): without that a single NaN would hold the loop at zero torque for good.
+
+With the ``identifying`` adaptation (the law has an ``identifier``), a cycle with both measurements
+real also feeds the identifier before the law steps, and the observer predicts the next sample with
+the plant identified so far (docs/adaptation.md#into-the-law-and-the-observer); a stand-in
+measurement never reaches the identifier.
 """
 
 from __future__ import annotations

@@ -35,7 +35,6 @@ from typing import Sequence
 
 import numpy as np
 
-from ehb_hil.core.controllers._ftac_law import ESTIMATES
 from ehb_hil.core.observer import _expm
 from ehb_hil.core.plant import PlantParams
 
@@ -257,7 +256,8 @@ def law_estimates(s, c, estimates) -> None:
     ratio, k_d, width = c[1], c[31], c[39]
     a2 = ratio * a1
     d1 = a1 * width
-    # ESTIMATES: tau1 a2 a3 D1 | a1 a21 a31 D11 | tau2 b1 b2 b3 D2 a11 a22 a32 D12
+    # The law's ESTIMATES order: tau1 a2 a3 D1 | a1 a21 a31 D11 | tau2 b1 b2 b3 D2 a11 a22 a32 D12
+    # (test_identifier checks the mapping against the names).
     values = (1.0 / a1, a2, a3, d1, a1, a2, a3, d1, j_m, ratio * k_d / j_m, k_d / j_m, c_m / j_m,
               k_d * width / j_m, a1, a2, a3, d1)
     for i in range(17):
@@ -355,8 +355,3 @@ def true_identified(params: PlantParams) -> dict[str, float]:
     ratio = params.gear_ratio
     return {"J_m": params.J_m, "C_m": params.C_m, "a1": ratio * params.k_d / params.J_l,
             "a3": params.C_l / params.J_l, "beta_r": params.beta_r, "beta_l": params.beta_l}
-
-
-# law_estimates writes the 17 in this order.
-assert ESTIMATES == ("tau1", "a2", "a3", "D1", "a1", "a21", "a31", "D11", "tau2", "b1", "b2", "b3", "D2",
-                     "a11", "a22", "a32", "D12")
