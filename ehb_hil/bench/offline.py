@@ -38,7 +38,8 @@ def offline_benchmark(*, repeat: int = 3, config: dict | None = None) -> dict[st
     Returns
     -------
     dict
-        Per controller: ``total``, ``plant``, ``sensors``, ``observer``, ``law`` (µs per step) and
+        Per controller (``ftac``, ``ftac identifying``, ``adaptive``, ``pid``): ``total``, ``plant``,
+        ``sensors``, ``observer``, ``law``, ``identifier`` (µs per step; 0 without an identifier) and
         ``run_s`` (wall time of one whole run).
     """
     base = config if config is not None else load_rig_config()
@@ -46,10 +47,14 @@ def offline_benchmark(*, repeat: int = 3, config: dict | None = None) -> dict[st
     print(f"offline runner, {base['reference']['profile']} A={base['reference']['amplitude']:g} rad, "
           f"control {base['controller']['control_rate']:g} Hz, RK4 {base['plant']['integration_rate']:g} Hz; "
           f"best of {repeat}")
-    print(f"  {'controller':<10}{'total':>9}{'plant':>9}{'sensors':>9}{'observer':>10}{'law':>9}"
+    print(f"  {'controller':<18}{'total':>9}{'plant':>9}{'sensors':>9}{'observer':>10}{'law':>9}{'identifier':>12}"
           f"{'run [s]':>10}   (µs per step)")
-    for kind in ("ftac", "adaptive", "pid"):
-        config_k = {**base, "controller": {**base["controller"], "controller_type": kind}}
+    # The identifying adaptation's row: the law's column is the law given the identified plant, the
+    # identifier's its updates alone (the guard runs both each step).
+    for name, kind, adaptation in (("ftac", "ftac", "paper"), ("ftac identifying", "ftac", "identifying"),
+                                   ("adaptive", "adaptive", "paper"), ("pid", "pid", "paper")):
+        config_k = {**base, "controller": {**base["controller"], "controller_type": kind,
+                                           "adaptation": adaptation}}
         rig = build_rig(config_k)
         record = None
 
@@ -92,12 +97,23 @@ def offline_benchmark(*, repeat: int = 3, config: dict | None = None) -> dict[st
             for k in range(n):
                 rig.law.step(k * dt, x_hat[k], samples[k])
 
-        per_step = {name: _best(fn, repeat) / n * 1e6 for name, fn in
-                    (("plant", plant_only), ("sensors", sensors_only), ("observer", observer_only),
-                     ("law", law_only))}
+        identifier = getattr(rig.law, "identifier", None)
+
+        def identifier_only():
+            identifier.reset()
+            prev = 0.0
+            for k in range(n):
+                identifier.update(k * dt, prev, hall_in[k], x1m[k])
+                prev = u[k]
+
+        parts = [("plant", plant_only), ("sensors", sensors_only), ("observer", observer_only), ("law", law_only)]
+        if identifier is not None:
+            parts.append(("identifier", identifier_only))
+        per_step = {part: _best(fn, repeat) / n * 1e6 for part, fn in parts}
+        per_step.setdefault("identifier", 0.0)
         per_step["total"] = run_s / n * 1e6
         per_step["run_s"] = run_s
-        results[kind] = per_step
-        print(f"  {kind:<10}{per_step['total']:>9.1f}{per_step['plant']:>9.1f}{per_step['sensors']:>9.1f}"
-              f"{per_step['observer']:>10.1f}{per_step['law']:>9.1f}{run_s:>10.3f}")
+        results[name] = per_step
+        print(f"  {name:<18}{per_step['total']:>9.1f}{per_step['plant']:>9.1f}{per_step['sensors']:>9.1f}"
+              f"{per_step['observer']:>10.1f}{per_step['law']:>9.1f}{per_step['identifier']:>12.1f}{run_s:>10.3f}")
     return results
