@@ -19,7 +19,7 @@ import yaml
 from ehb_hil.bag import BagError
 from ehb_hil.bag.compare import compare
 from ehb_hil.bag.compare import main as compare_main
-from ehb_hil.bag.plots import run_figures, true_estimate_values
+from ehb_hil.bag.plots import recorded_plant, run_figures, true_estimate_values
 from ehb_hil.bag.reader import decode_joint_states, decode_trajectories, read_benchmark, read_run
 from ehb_hil.bag.report import render_report
 from ehb_hil.bag.score import Thresholds, load_thresholds, score_run
@@ -266,6 +266,18 @@ def test_true_estimate_values_cover_the_estimate_columns(bag2):
     estimates = {name for name in data.state if name.startswith("est_")}
     assert len(estimates) == 17 and estimates == set(truth)
     assert truth["est_a21"] == truth["est_a2"]
+
+
+def test_the_estimates_figure_draws_the_recorded_plant_not_table_1(tmp_path):
+    plant = {"J_m": 0.252, "k_d": 0.396, "J_l": 0.416}
+    config = load_rig_config(extra={"reference": {"duration": DURATION}, "plant": plant})
+    path = tmp_path / "off_nominal"
+    write_run_bag(run_closed_loop(build_rig(config)), path, test_name="off_nominal", config=config)
+    recorded = recorded_plant(read_run(path))
+    assert recorded is not None and (recorded.J_m, recorded.k_d, recorded.J_l) == (0.252, 0.396, 0.416)
+    truth = true_estimate_values(recorded)
+    assert truth["est_tau2"] == 0.252 and truth["est_a1"] == pytest.approx(20 * 0.396 / 0.416)
+    assert truth != true_estimate_values()
 
 
 def test_render_report_marks_a_failure(bag2):
