@@ -21,6 +21,10 @@ FAULT_STATUS_PREFIX = "ehb_hil/fault/"
 #: on disk. A lockstep plant paces itself on it (``recorder_max_lead``). Node-scoped, not ``/ehb/**``:
 #: it describes the recording, so it is not recorded.
 TOPIC_RECORDER_WRITTEN = "/recorder/written"
+#: The recorder's node name. A node that waits for the recorder (``wait_for_recorder``) looks for a
+#: subscription of this node: a count would also be met by any other listener (a probe, a viewer),
+#: and a sample published before the recorder matched it is lost to the bag.
+RECORDER_NODE = "recorder"
 
 #: Every topic of the rig, in the order of the README's table.
 RIG_TOPICS: tuple[str, ...] = (TOPIC_REFERENCE, TOPIC_HALL, TOPIC_PUSH_ROD, TOPIC_COMMAND, TOPIC_TRUTH,

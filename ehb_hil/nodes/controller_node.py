@@ -27,7 +27,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ehb_hil.core.build import build_law, build_observer
 from ehb_hil.core.guard import ControlGuard
-from ehb_hil.topics import TOPIC_FAULTS
+from ehb_hil.topics import RECORDER_NODE, TOPIC_FAULTS
 from ehb_hil.nodes.common import (
     NAN, RIG_QOS, TOPIC_COMMAND, TOPIC_CONTROLLER_STATE, TOPIC_DIAGNOSTICS, TOPIC_HALL, TOPIC_PUSH_ROD,
     TOPIC_REFERENCE, RawPublisher, StartupError, cdr_template, declare_schema_parameters, diagnostic_status,
@@ -115,8 +115,9 @@ class ControllerNode(ControllerLogic, Node):
                 self._publish_diagnostics(mark=False)
 
     def _recorder_listening(self) -> bool:
-        """Whether a recorder hears the command and the state (besides the plant)."""
-        return self._command_pub.get_subscription_count() >= 2 and self._state_pub.get_subscription_count() >= 1
+        """Whether the recorder (by its node name, :data:`RECORDER_NODE`) hears the command and the state."""
+        return all(any(info.node_name == RECORDER_NODE for info in self.get_subscriptions_info_by_topic(pub.topic_name))
+                   for pub in (self._command_pub, self._state_pub))
 
     def _fault_changed(self) -> None:
         """Log and publish at once on entering or leaving the zero-torque state (rare)."""

@@ -60,7 +60,7 @@ from ehb_hil.bag.writer import BagWriter, TopicRecord, dump_offered_qos, qos_pro
 from ehb_hil.nodes.common import (RIG_QOS, TOPIC_DIAGNOSTICS, TOPIC_RECORDER_WRITTEN, StartupError,
                                   diagnostic_status, message_class, run_node, stamp_from_ns)
 from ehb_hil.nodes.logic.recorder import Polled, RecorderLogic
-from ehb_hil.topics import TOPIC_FAULTS
+from ehb_hil.topics import RECORDER_NODE, TOPIC_FAULTS
 from ehb_hil.wire import header_stamp_ns
 
 __all__ = ["RecorderNode", "RECORDER_QOS", "KNOWN_TYPES", "main"]
@@ -109,7 +109,7 @@ class RecorderNode(RecorderLogic, Node):
     """
 
     def __init__(self) -> None:
-        super().__init__("recorder")
+        super().__init__(RECORDER_NODE)
         try:
             output, topics, force, flush_period = self._declare_parameters()
         except (InvalidParameterTypeException, InvalidParameterValueException, ParameterException) as exc:
