@@ -39,7 +39,7 @@ def test_the_filter_follows_the_closed_form_step_response() -> None:
     c = filter_coefficients(w, dt)
     state = [0.0, 0.0]
     for k in range(1, 301):
-        f, df, ddf = _filter(state, 0, 1.0, 1.0, c)
+        f, df, ddf = _filter(state, 0, 1.0, 1.0, c, 0)
         t = k * dt
         assert f == pytest.approx(1.0 - math.exp(-w * t) * (1.0 + w * t), abs=1e-12)
         assert df == pytest.approx(w * w * t * math.exp(-w * t), abs=1e-10)
@@ -52,7 +52,7 @@ def test_the_filter_is_exact_for_a_ramp_input() -> None:
     c = filter_coefficients(w, dt)
     state = [0.0, 0.0]
     for k in range(1, 501):
-        f, _, _ = _filter(state, 0, (k - 1) * dt, k * dt, c)
+        f, _, _ = _filter(state, 0, (k - 1) * dt, k * dt, c, 0)
         t = k * dt
         assert f == pytest.approx(t - 2.0 / w + math.exp(-w * t) * (2.0 / w + t), abs=1e-12)
 

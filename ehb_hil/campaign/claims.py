@@ -219,18 +219,12 @@ def evaluate_claims(claims: Sequence[Claim], results: Mapping[str, Mapping[str, 
         elif undefined:
             entry["why"] = f"{claim.metric_key} undefined for {', '.join(undefined)}"
             entry["measured_text"] = "undefined"
-        elif claim.kind == "below":
+        elif claim.kind in ("below", "above"):
             value = values[claim.test]
-            entry.update(measured=value, holds=value < claim.bound,
+            under = value < claim.bound
+            entry.update(measured=value, holds=under if claim.kind == "below" else not under,
                          measured_text=f"{_fmt(value)} (bound {claim.bound:g})",
-                         why=f"{claim.metric_key} = {_fmt(value)} {'<' if value < claim.bound else '≥'} "
-                             f"{claim.bound:g}")
-        elif claim.kind == "above":
-            value = values[claim.test]
-            entry.update(measured=value, holds=value >= claim.bound,
-                         measured_text=f"{_fmt(value)} (bound {claim.bound:g})",
-                         why=f"{claim.metric_key} = {_fmt(value)} {'≥' if value >= claim.bound else '<'} "
-                             f"{claim.bound:g}")
+                         why=f"{claim.metric_key} = {_fmt(value)} {'<' if under else '≥'} {claim.bound:g}")
         elif claim.kind == "reduction":
             value, base = values[claim.test], values[claim.baseline]
             reduction = 1.0 - value / base if 0 < base < math.inf and value < math.inf else None

@@ -380,8 +380,9 @@ def run_batch(configs: Sequence[Mapping[str, Mapping[str, Any]]]) -> list[BatchR
     length = np.zeros(m, dtype=np.int64)
     stopped = np.zeros(m, dtype=np.bool_)
     _jit(_closed_loop)(group.law_kind, group.law_constants, group.switch, group.max_step, group.pid_constants,
-                       group.identifying, group.identifier_constants, identifier_state, grid, dt, group.lead, kinds, coefficients, substeps, limit, hall_constants, rod_constants,
-                       noise, rod_state, law_state, *group.observer, x_out, u_out, x1m_out, length, stopped)
+                       group.identifying, group.identifier_constants, identifier_state, grid, dt, group.lead, kinds,
+                       coefficients, substeps, limit, hall_constants, rod_constants, noise, rod_state, law_state,
+                       *group.observer, x_out, u_out, x1m_out, length, stopped)
     t = np.arange(n) * dt
     runs = []
     for i in range(m):

@@ -53,8 +53,16 @@ _MOTOR_FILTERS = 16  # (p, v) of x1, x3, u
 _MOTOR_THETA, _MOTOR_P = 22, 24      # 2 relative estimates, 2×2 covariance
 _LOAD_THETA, _LOAD_P = 28, 32        # 4 relative estimates, 4×4 covariance
 _SCRATCH = 48                        # 4 entries: P·φ
-_DELAY = 52                          # ring of (hall, u) over the push-rod delay, oldest first
-_STATE_BASE = 52
+_DELAY = 52                          # ring of (hall, u) over the push-rod delay, oldest first (last)
+
+# The constants (PlantIdentifier.constants), by position.
+_C_DT, _C_RATIO, _C_DELAY, _C_BETA_R, _C_BETA_L = 0, 1, 2, 3, 4
+_C_LOAD_FILTER, _C_MOTOR_FILTER = 5, 15  # 10 each (filter_coefficients)
+# The prior: J_m, C_m, a1, a3, a1·β_r, a1·β_l, k_d.
+_C_J_M, _C_C_M, _C_A1, _C_A3, _C_A1_BETA_R, _C_A1_BETA_L, _C_K_D = 25, 26, 27, 28, 29, 30, 31
+_C_FORGET, _C_LOW, _C_HIGH = 32, 33, 34
+_C_TORQUE_VAR, _C_ACCEL_VAR, _C_MOTOR_CAP, _C_LOAD_CAP = 35, 36, 37, 38
+_C_WIDTH, _C_MIN_SPEED = 39, 40
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -117,15 +125,16 @@ def filter_coefficients(bandwidth: float, dt: float) -> tuple[float, ...]:
             float(g_slope[0]), float(g_slope[1]), w * w, 2.0 * w)
 
 
-def _filter(s, offset: int, x_start: float, x_end: float, c) -> tuple[float, float, float]:
-    """Advance the filter whose (p, v) are at ``s[offset]``; return (F, s·F, s²·F) at the period's end."""
+def _filter(s, offset: int, x_start: float, x_end: float, c, k: int) -> tuple[float, float, float]:
+    """Advance the filter whose (p, v) are at ``s[offset]``, its :func:`filter_coefficients` at ``c[k]``
+    on; return (F, s·F, s²·F) at the period's end."""
     p = s[offset]
     v = s[offset + 1]
-    p_new = c[0] * p + c[1] * v + c[4] * x_start + c[6] * x_end
-    v_new = c[2] * p + c[3] * v + c[5] * x_start + c[7] * x_end
+    p_new = c[k] * p + c[k + 1] * v + c[k + 4] * x_start + c[k + 6] * x_end
+    v_new = c[k + 2] * p + c[k + 3] * v + c[k + 5] * x_start + c[k + 7] * x_end
     s[offset] = p_new
     s[offset + 1] = v_new
-    return p_new, v_new, c[8] * (x_end - p_new) - c[9] * v_new
+    return p_new, v_new, c[k + 8] * (x_end - p_new) - c[k + 9] * v_new
 
 
 def _rls(s, theta: int, cov: int, n: int, phi, y: float, noise: float, forget: float, cap: float,
@@ -169,7 +178,7 @@ def identifier_update(s, t: float, u_prev: float, hall: float, x1m: float, c) ->
     angle and the push-rod angle of this sample (rad). A sample later than 1.5 periods after the
     previous one (a gap: the rig held zero torque) restarts the filters; the estimates stay.
     """
-    dt, ratio, delay = c[0], c[1], int(c[2])
+    dt, ratio, delay = c[_C_DT], c[_C_RATIO], int(c[_C_DELAY])
     if s[_STARTED] != 0.0 and t - s[_T_LAST] > 1.5 * dt:
         s[_STARTED] = 0.0
     s[_T_LAST] = t
@@ -192,7 +201,7 @@ def identifier_update(s, t: float, u_prev: float, hall: float, x1m: float, c) ->
         s[ring + 2 * delay - 2] = hall
         s[ring + 2 * delay - 1] = u_prev
     x1 = x1m
-    beta_r, beta_l = c[3], c[4]
+    beta_r, beta_l = c[_C_BETA_R], c[_C_BETA_L]
     twist = x3 - ratio * x1
     plus = 1.0 if twist > beta_r else 0.0
     minus = 1.0 if twist < -beta_l else 0.0
@@ -209,25 +218,24 @@ def identifier_update(s, t: float, u_prev: float, hall: float, x1m: float, c) ->
         s[_LAST], s[_LAST + 1], s[_LAST + 2], s[_LAST + 3], s[_LAST + 4] = x1, x3, outside, plus, minus
         s[_HAS_LAST] = 1.0
         return
-    load_c = c[5:15]
-    motor_c = c[15:25]
-    _, ds1, dds1 = _filter(s, _LOAD_FILTERS, s[_LAST], x1, load_c)
-    f_out, _, _ = _filter(s, _LOAD_FILTERS + 2, s[_LAST + 2], outside, load_c)
-    f_plus, _, _ = _filter(s, _LOAD_FILTERS + 4, s[_LAST + 3], plus, load_c)
-    f_minus, _, _ = _filter(s, _LOAD_FILTERS + 6, s[_LAST + 4], minus, load_c)
-    _, m_ds1, m_dds1 = _filter(s, _MOTOR_FILTERS, s[_LAST], x1, motor_c)
-    _, m_ds3, m_dds3 = _filter(s, _MOTOR_FILTERS + 2, s[_LAST + 1], x3, motor_c)
-    m_fu, _, _ = _filter(s, _MOTOR_FILTERS + 4, u, u, motor_c)  # the torque is held over the period
+    _, ds1, dds1 = _filter(s, _LOAD_FILTERS, s[_LAST], x1, c, _C_LOAD_FILTER)
+    f_out, _, _ = _filter(s, _LOAD_FILTERS + 2, s[_LAST + 2], outside, c, _C_LOAD_FILTER)
+    f_plus, _, _ = _filter(s, _LOAD_FILTERS + 4, s[_LAST + 3], plus, c, _C_LOAD_FILTER)
+    f_minus, _, _ = _filter(s, _LOAD_FILTERS + 6, s[_LAST + 4], minus, c, _C_LOAD_FILTER)
+    _, m_ds1, m_dds1 = _filter(s, _MOTOR_FILTERS, s[_LAST], x1, c, _C_MOTOR_FILTER)
+    _, m_ds3, m_dds3 = _filter(s, _MOTOR_FILTERS + 2, s[_LAST + 1], x3, c, _C_MOTOR_FILTER)
+    m_fu, _, _ = _filter(s, _MOTOR_FILTERS + 4, u, u, c, _C_MOTOR_FILTER)  # the torque is held over the period
     s[_LAST], s[_LAST + 1], s[_LAST + 2], s[_LAST + 3], s[_LAST + 4] = x1, x3, outside, plus, minus
 
-    j_m0, c_m0, a1_0, a3_0, a1_beta_r0, a1_beta_l0, k_d0 = c[25], c[26], c[27], c[28], c[29], c[30], c[31]
-    forget, low, high = c[32], c[33], c[34]
-    torque_var, accel_var, motor_cap, load_cap = c[35], c[36], c[37], c[38]
+    j_m0, c_m0, a1_0, a3_0 = c[_C_J_M], c[_C_C_M], c[_C_A1], c[_C_A3]
+    a1_beta_r0, a1_beta_l0, k_d0 = c[_C_A1_BETA_R], c[_C_A1_BETA_L], c[_C_K_D]
+    forget, low, high = c[_C_FORGET], c[_C_LOW], c[_C_HIGH]
+    torque_var, accel_var, motor_cap, load_cap = c[_C_TORQUE_VAR], c[_C_ACCEL_VAR], c[_C_MOTOR_CAP], c[_C_LOAD_CAP]
     a1 = s[_LOAD_THETA] * a1_0
     a3 = s[_LOAD_THETA + 3] * a3_0
     # The load's reaction on the motor, (J_l/i)·(θl'' + a3·θl'), with J_l = i·k_d/a1 (k_d at its prior).
     reaction = (k_d0 / a1) * (m_dds1 + a3 * m_ds1)
-    if abs(m_ds3) < c[40]:
+    if abs(m_ds3) < c[_C_MIN_SPEED]:
         # A slow motor crosses few Hall sectors per filter time: the angle is then the sector's, not the
         # motor's, and both regressions (the twist comes from it too) would fit the quantisation.
         return
@@ -238,10 +246,13 @@ def identifier_update(s, t: float, u_prev: float, hall: float, x1m: float, c) ->
 
 
 def identified_values(s, c) -> tuple[float, float, float, float, float, float]:
-    """The estimates of the state ``s``: (J_m, C_m, a1, a3, β_r, β_l), SI units (:data:`IDENTIFIED`)."""
-    a1 = s[_LOAD_THETA] * c[27]
-    return (s[_MOTOR_THETA] * c[25], s[_MOTOR_THETA + 1] * c[26], a1, s[_LOAD_THETA + 3] * c[28],
-            s[_LOAD_THETA + 1] * c[29] / a1, s[_LOAD_THETA + 2] * c[30] / a1)
+    """The estimates of the state ``s``: (J_m, C_m, a1, a3, β_r, β_l), SI units (:data:`IDENTIFIED`).
+
+    The one place the relative estimates become physical ones: the law's and the observer's mappings
+    start from it."""
+    a1 = s[_LOAD_THETA] * c[_C_A1]
+    return (s[_MOTOR_THETA] * c[_C_J_M], s[_MOTOR_THETA + 1] * c[_C_C_M], a1, s[_LOAD_THETA + 3] * c[_C_A3],
+            s[_LOAD_THETA + 1] * c[_C_A1_BETA_R] / a1, s[_LOAD_THETA + 2] * c[_C_A1_BETA_L] / a1)
 
 
 def law_estimates(s, c, estimates) -> None:
@@ -249,11 +260,8 @@ def law_estimates(s, c, estimates) -> None:
 
     k_d and the dead zone's width in the bounds D stay at the prior (module notes).
     """
-    j_m = s[_MOTOR_THETA] * c[25]
-    c_m = s[_MOTOR_THETA + 1] * c[26]
-    a1 = s[_LOAD_THETA] * c[27]
-    a3 = s[_LOAD_THETA + 3] * c[28]
-    ratio, k_d, width = c[1], c[31], c[39]
+    j_m, c_m, a1, a3, _, _ = identified_values(s, c)
+    ratio, k_d, width = c[_C_RATIO], c[_C_K_D], c[_C_WIDTH]
     a2 = ratio * a1
     d1 = a1 * width
     # The law's ESTIMATES order: tau1 a2 a3 D1 | a1 a21 a31 D11 | tau2 b1 b2 b3 D2 a11 a22 a32 D12
@@ -267,9 +275,8 @@ def law_estimates(s, c, estimates) -> None:
 def observer_model(s, c, model) -> tuple[float, ...]:
     """The observer's model tuple (:func:`~ehb_hil.core.observer.observer_update`) with the identified
     load gain i/J_l = a1/k_d, load damping a3, 1/J_m and C_m/J_m (``model`` gives the rest)."""
-    j_m = s[_MOTOR_THETA] * c[25]
-    return (model[0], model[1], model[2], model[3], model[4], s[_LOAD_THETA] * c[27] / c[31],
-            s[_LOAD_THETA + 3] * c[28], 1.0 / j_m, s[_MOTOR_THETA + 1] * c[26] / j_m)
+    j_m, c_m, a1, a3, _, _ = identified_values(s, c)
+    return (model[0], model[1], model[2], model[3], model[4], a1 / c[_C_K_D], a3, 1.0 / j_m, c_m / j_m)
 
 
 class PlantIdentifier:
@@ -295,8 +302,6 @@ class PlantIdentifier:
     def __init__(self, prior: PlantParams, dt: float, push_rod_delay_steps: int, *,
                  settings: IdentifierSettings | None = None) -> None:
         settings = settings or IdentifierSettings()
-        self.settings = settings
-        self.prior = prior
         delay = int(push_rod_delay_steps)
         ratio = float(prior.gear_ratio)
         a1 = ratio * prior.k_d / prior.J_l
@@ -305,7 +310,8 @@ class PlantIdentifier:
         friction_var = settings.friction_std**2
         self._motor_variances = (inertia_var, friction_var)
         self._load_variances = (inertia_var, friction_var, friction_var, friction_var)
-        #: The constants :func:`identifier_update` and the mappings take (a flat tuple of floats).
+        #: The constants :func:`identifier_update` and the mappings take (a flat tuple of floats, in the
+        #: positions ``_C_*``).
         self.constants: tuple[float, ...] = (
             float(dt), ratio, float(delay), float(prior.beta_r), float(prior.beta_l),
             *filter_coefficients(settings.load_bandwidth, dt), *filter_coefficients(settings.motor_bandwidth, dt),
@@ -314,7 +320,7 @@ class PlantIdentifier:
             settings.torque_noise**2, settings.load_accel_noise**2, inertia_var + friction_var,
             inertia_var + 3.0 * friction_var, float(max(prior.beta_l, prior.beta_r)), settings.min_motor_speed,
         )
-        self.state_size = _STATE_BASE + 2 * max(delay, 1)
+        self.state_size = _DELAY + 2 * max(delay, 1)
         self.reset()
 
     def initial_state(self) -> list[float]:

@@ -25,8 +25,8 @@ from ehb_hil.core.batch import BatchRun, batch_supported, group_key, run_batch
 from ehb_hil.core.offline import RunRecord, run_closed_loop
 from ehb_hil.params import merge_layers
 
-__all__ = ["METRIC_COLUMNS", "IDENTIFICATION_COLUMNS", "BOOL_METRICS", "Evaluate", "RUNNERS", "evaluate_chunk", "evaluate_chunk_batch",
-           "evaluate_run", "flatten_metrics",
+__all__ = ["METRIC_COLUMNS", "IDENTIFICATION_COLUMNS", "BOOL_METRICS", "Evaluate", "RUNNERS", "evaluate_chunk",
+           "evaluate_chunk_batch", "evaluate_run", "flatten_metrics",
            "limit_margin", "main_metric", "run_record", "trace"]
 
 #: The identifying adaptation's relative estimation error at the end of the run, (estimate − true)/true,
@@ -96,7 +96,10 @@ def run_record(base_config: Mapping[str, Mapping[str, Any]],
     ParamError, ValueError
         The overrides give an invalid configuration, or the core refuses it.
     """
-    config = merge_layers(base_config, overrides)
+    return _run_config(merge_layers(base_config, overrides))
+
+
+def _run_config(config: Mapping[str, Mapping[str, Any]]) -> RunRecord:
     with np.errstate(all="ignore"):  # a diverging run overflows on its way to the divergence stop
         return run_closed_loop(build_rig(config))
 
@@ -111,9 +114,7 @@ def evaluate_run(base_config: Mapping[str, Mapping[str, Any]], overrides: Mappin
     """
     try:
         config = merge_layers(base_config, overrides)
-        with np.errstate(all="ignore"):  # a diverging run overflows on its way to the divergence stop
-            record = run_closed_loop(build_rig(config))
-        return _scored_row(record, thresholds, config)
+        return _scored_row(_run_config(config), thresholds, config)
     except Exception as exc:  # one bad run must not lose the sweep: it is a failed row
         return _error_row(exc)
 
@@ -130,9 +131,12 @@ def _scored_row(record: RunRecord | BatchRun, thresholds: Thresholds,
     row.update({"passed": all(c["passed"] for c in checks), "failed_checks": failed_checks_text(checks),
                 "margin": limit_margin(checks)})
     identified = record.identified
-    truth = true_identified(plant_params(config["plant"])) if identified is not None else None
-    for name, column in zip(IDENTIFIED, IDENTIFICATION_COLUMNS):
-        row[column] = None if truth is None or record.stopped_early else identified[IDENTIFIED.index(name)] / truth[name] - 1.0
+    if identified is None or record.stopped_early:
+        row.update(dict.fromkeys(IDENTIFICATION_COLUMNS))
+    else:
+        truth = true_identified(plant_params(config["plant"]))
+        for name, column, value in zip(IDENTIFIED, IDENTIFICATION_COLUMNS, identified):
+            row[column] = value / truth[name] - 1.0
     return row
 
 
