@@ -30,6 +30,7 @@ ROS_EXECUTABLES = {
     "controller": "ehb_hil.nodes.controller_node:main",
     "reference": "ehb_hil.nodes.reference_node:main",
     "recorder": "ehb_hil.nodes.recorder_node:main",
+    "rig": "ehb_hil.nodes.rig:main",
     "replay": "ehb_hil.nodes.replay_node:main",
     "score_listener": "ehb_hil.nodes.score_listener:main",
 }

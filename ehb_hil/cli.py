@@ -135,6 +135,7 @@ NODES = {
     "controller": "ehb_hil.nodes.controller_node",
     "reference": "ehb_hil.nodes.reference_node",
     "recorder": "ehb_hil.nodes.recorder_node",
+    "rig": "ehb_hil.nodes.rig",
     "score_listener": "ehb_hil.nodes.score_listener",
 }
 

@@ -28,6 +28,8 @@ The rules, each a test below:
     ``bag.score`` and ``bag.score`` importing ``bag.figures`` in a function is a cycle).
 (c) no module under ``ehb_hil/nodes/`` imports a node module (``ehb_hil.nodes.*_node``) other than
     its own: nodes share code through ``ehb_hil.nodes.common`` and the other non-node modules of nodes/.
+    (The composition container ``ehb_hil.nodes.rig`` loads the node classes by ``module:Class`` name
+    with importlib, as a ROS 2 component container does: it holds nodes, it shares no code with them.)
 (d) nothing under core/, params/, wire/, bag/ and sweep/ imports rclpy, rosidl, rmw or a ROS message
     package (``*_msgs``, ``*_srvs``, ``*_interfaces``); core/ not rosbags or mcap either. By source
     (at any depth), and by what importing every module of the package loads. (sweep/ reaches the rig

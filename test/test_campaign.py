@@ -7,6 +7,7 @@ exactly as a user does; they read the summary and the bags the campaign wrote.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import textwrap
@@ -17,7 +18,8 @@ import pytest
 
 from ehb_hil.campaign import CampaignError
 from ehb_hil.campaign.claims import evaluate_claims, parse_claims
-from ehb_hil.campaign.runner import prepare_out_dir, write_params_file
+from ehb_hil.campaign.layout import choose_rig
+from ehb_hil.campaign.runner import CampaignOptions, campaign_jobs, parse_jobs, prepare_out_dir, write_params_file
 from ehb_hil.campaign.scenario import load_scenario, resolve_tests, run_duration, configure_tests
 from ehb_hil.campaign.summary import render_report
 
@@ -195,13 +197,51 @@ def test_the_adaptation_scenario_compares_both_laws_on_one_off_nominal_plant() -
     assert {"below", "above", "reduction"} <= kinds
 
 
+# ------------------------------------------------------------------------------------------ rig and jobs
+def test_a_test_runs_composed_unless_realtime_a_fault_or_the_user_says_otherwise(tmp_path: Path) -> None:
+    scenario = write_scenario(tmp_path / "s.yaml", """\
+        scenario: s
+        tests:
+          - name: plain
+          - name: killed
+            faults: [{kind: kill_node, node: plant, at: 1.0}]
+        """)
+    plain, killed = load_scenario(str(scenario)).tests
+    assert choose_rig("auto", "lockstep", plain)[0] == "composed"
+    assert choose_rig("composed", "lockstep", plain)[0] == "composed"
+    assert choose_rig("processes", "lockstep", plain)[0] == "processes"
+    rig, reason = choose_rig("auto", "realtime", plain)
+    assert rig == "processes" and "realtime" in reason
+    # A kill fault signals one node's process: a composed rig would take the others down with it.
+    rig, reason = choose_rig("composed", "lockstep", killed)
+    assert rig == "processes" and "plant" in reason
+    with pytest.raises(ValueError):
+        choose_rig("threads", "lockstep", plain)
+
+
+def test_jobs_auto_is_one_test_per_usable_core_and_realtime_runs_alone() -> None:
+    cores = len(os.sched_getaffinity(0))
+    assert parse_jobs("auto") == 0 and parse_jobs("3") == 3
+    for bad in ("0", "-1", "2.5", "x"):
+        with pytest.raises(CampaignError, match="--jobs"):
+            parse_jobs(bad)
+    auto = CampaignOptions(jobs=0)
+    assert campaign_jobs(auto, "lockstep", 10) == min(10, cores)
+    assert campaign_jobs(auto, "lockstep", 1) == 1
+    assert campaign_jobs(CampaignOptions(jobs=4), "lockstep", 3) == 3
+    assert campaign_jobs(CampaignOptions(jobs=4), "realtime", 3) == 1
+
+
 # ------------------------------------------------------------------------------------------ command line
 @pytest.mark.parametrize("args, needle", [
     (["nosuch"], "unknown scenario 'nosuch'"),
     (["hil", "--tests", "nosuch"], "unknown test 'nosuch'"),
     (["hil", "--config", "/nonexistent/rig.yaml"], "/nonexistent/rig.yaml"),
     (["hil", "--jobs", "0"], "--jobs"),
+    (["hil", "--jobs", "two"], "--jobs"),
     (["hil", "--mode", "fast"], "--mode"),
+    (["hil", "--rig", "one"], "--rig"),
+    (["hil", "--rig", "composed", "--mode", "realtime"], "--rig composed"),
 ])
 def test_bad_input_exits_2_with_one_line_before_anything_starts(tmp_path: Path, args: list[str],
                                                                  needle: str) -> None:
@@ -261,7 +301,10 @@ def test_hil_campaign_passes_within_the_cores_bounds(hil_campaign) -> None:
         assert test["score"]["timing"]["samples"] == 9675        # 0.25 s + 3π s at 1 kHz
         assert test["score"]["timing"]["dropped_samples"] == 0
         assert timing["real_time_factor"] > 0 and timing["wall_s"] > timing["run_wall_s"] > 0
-        assert test["exit_codes"] == {"reference": 0, "controller": 0, "plant": 0, "recorder": 0}
+        # The default: the four nodes composed in one process, two tests at once on two cores.
+        assert test["rig"] == "composed" and test["exit_codes"] == {"rig": 0}, test["exit_codes"]
+    assert summary["rig"] == {name: "composed" for name in HIL_E_LIMITS}
+    assert summary["jobs"] == min(3, len(os.sched_getaffinity(0)))
     assert all(claim["holds"] is True for claim in summary["claims"]), summary["claims"]
 
 
@@ -312,6 +355,53 @@ def test_three_campaigns_at_once_all_pass_and_record_only_their_own_run(tmp_path
         assert run.meta["parameters"]["plant"]["run_duration"] == pytest.approx(run_duration(
             configure_tests(load_scenario("hil"), load_scenario("hil").tests)["hil_2rad"]))
     assert len(set(domains)) == 3
+
+
+def _truth_payloads(bag: Path) -> list[bytes]:
+    """The CDR bytes of every /ehb/truth message of a bag, in log order."""
+    from mcap.reader import make_reader
+
+    (path,) = bag.glob("*.mcap")
+    with path.open("rb") as stream:
+        return [message.data for _, channel, message in make_reader(stream).iter_messages(topics=["/ehb/truth"])]
+
+
+def test_a_composed_rig_records_the_same_truth_bit_for_bit_as_separate_processes(tmp_path: Path) -> None:
+    scenario = write_scenario(tmp_path / "short.yaml", """\
+        scenario: short
+        parameters:
+          reference: {profile: half_sine, amplitude: 4.0, duration: 1.5}
+        thresholds: {max_dropped_samples: 0}
+        tests:
+          - name: short
+        """)
+    summaries, truths = {}, {}
+    for rig in ("processes", "composed"):
+        out = tmp_path / rig
+        result = campaign(str(scenario), "--out", str(out), "--rig", rig, "--quiet")
+        assert result.returncode == 0, result.stdout + result.stderr
+        assert f"rig {rig}" in result.stdout and f"{rig} rig" in result.stdout  # printed: which rig ran
+        summaries[rig] = json.loads((out / "summary.json").read_text())
+        truths[rig] = _truth_payloads(out / "short" / "bag")
+    separate, composed = summaries["processes"]["tests"][0], summaries["composed"]["tests"][0]
+    assert separate["rig"] == "processes" and set(separate["exit_codes"]) == {"reference", "controller", "plant",
+                                                                              "recorder"}
+    assert composed["rig"] == "composed" and composed["exit_codes"] == {"rig": 0}
+    assert len(truths["composed"]) == len(truths["processes"]) == 1750  # t_k = k/1000 s < 0.25 s + 1.5 s
+    differing = [k for k, (a, b) in enumerate(zip(truths["processes"], truths["composed"])) if a != b]
+    assert not differing, f"{len(differing)} truth records differ, first at sample {differing[0]}"
+    # The same bag, so the same score; and the parameters the recorder captured from the nodes.
+    assert composed["score"]["metrics"] == separate["score"]["metrics"]
+    from ehb_hil.bag.reader import read_run
+
+    runs = {rig: read_run(tmp_path / rig / "short" / "bag") for rig in truths}
+    assert runs["composed"].meta["parameters"] == runs["processes"].meta["parameters"]
+    # Every per-sample topic holds every instant in both (a sample resent under load is one message
+    # more of the same stamp; /diagnostics comes once per wall second).
+    for topic in ("/ehb/command", "/ehb/reference", "/ehb/sensors/push_rod", "/ehb/sensors/hall",
+                  "/ehb/controller/state"):
+        for run in runs.values():
+            assert np.array_equal(np.unique(run.topic_stamps_ns[topic]), run.stamp_ns), topic
 
 
 def test_killed_controller_fails_its_test_and_the_next_test_passes(tmp_path: Path) -> None:

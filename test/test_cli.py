@@ -45,6 +45,8 @@ def test_simulate_table_and_config_override(tmp_path):
     (["simulate", "--set", "nonsense"], "NODE.PARAMETER=VALUE"),
     (["simulate", "--config", "/nonexistent/rig.yaml"], "/nonexistent/rig.yaml"),
     (["bench", "--repeat", "0"], "--repeat"),
+    (["rig", "plant", "nosuch"], "unknown node 'nosuch'"),
+    (["rig", "--ros-args"], "no node named"),
 ])
 def test_bad_input_is_one_line_and_exit_2(args, needle):
     result = ehb_hil(*args)

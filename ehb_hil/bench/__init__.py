@@ -31,14 +31,15 @@ def _parser(prog: str = "ehb-hil bench") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description="Print speed figures (never asserted by tests).")
     p.add_argument("--offline", action="store_true", help="µs per 1 kHz control step of the offline runner "
                    "for each controller, with a breakdown (the default when no benchmark is named)")
-    p.add_argument("--lockstep", action="store_true", help="the three nodes in lockstep in separate processes: "
-                   "steps per wall second next to a ping-pong round trip measured in the same run")
+    p.add_argument("--lockstep", action="store_true", help="the three nodes in lockstep, in separate processes and "
+                   "composed in one: steps per wall second and CPU per step next to a ping-pong round trip measured in "
+                   "the same run")
     p.add_argument("--realtime", action="store_true", help="the three nodes at 1 kHz on the wall clock: late "
                    "cycles, sensor-to-actuation latency, CPU per node")
     p.add_argument("--bags", action="store_true", help="reading and scoring a 3π s bag (written from an "
                    "offline run into a temporary directory): messages/s against rosbags' raw iteration")
-    p.add_argument("--recorder", action="store_true", help="CPU of the recorder while it records one whole "
-                   "lockstep test (plant, controller, reference at full speed)")
+    p.add_argument("--recorder", action="store_true", help="CPU per step of every process while the recorder "
+                   "records one whole lockstep test (plant, controller, reference at full speed), on each rig")
     p.add_argument("--faults", nargs="*", metavar="KIND", default=None,
                    help="fault response on the lockstep rig: one campaign test per plant fault kind (default: every "
                    "kind of the schema): time to safe torque, recovery to |x1 − x_d| ≤ 0.1 rad, peak |z1|")
@@ -46,6 +47,9 @@ def _parser(prog: str = "ehb-hil bench") -> argparse.ArgumentParser:
                    help="a sweep spec's first runs through the offline runner and each sweep engine: µs per "
                    "run-step and core, as ratios to the offline runner (e.g. config/sweeps/plants_30pct.yaml)")
     p.add_argument("--sweep-runs", type=int, default=8, metavar="N", help="runs per engine for --sweep (default 8)")
+    p.add_argument("--rig", choices=("both", "processes", "composed"), default="both",
+                   help="--lockstep and --recorder: the nodes in separate processes, composed in one process, or both "
+                   "in the same run with their ratio (default both)")
     p.add_argument("--seconds", type=float, default=None,
                    help="length of the lockstep (default 2 s) and realtime (default 5 s) runs")
     p.add_argument("--repeat", type=int, default=3, help="offline: runs per figure; the best is reported (default 3)")
@@ -58,6 +62,7 @@ def _bench(args: argparse.Namespace) -> int:
     if args.seconds is not None and not args.seconds > 0:
         raise BenchUsageError(f"--seconds must be > 0, got {args.seconds}")
     seconds = {} if args.seconds is None else {"seconds": args.seconds}
+    rigs = ("processes", "composed") if args.rig == "both" else (args.rig,)
     if args.sweep_runs < 1:
         raise BenchUsageError(f"--sweep-runs must be ≥ 1, got {args.sweep_runs}")
     if args.offline or not (args.lockstep or args.realtime or args.bags or args.recorder
@@ -76,12 +81,12 @@ def _bench(args: argparse.Namespace) -> int:
     if args.recorder:
         from ehb_hil.bench.ros import recorder_benchmark
 
-        recorder_benchmark()
+        recorder_benchmark(rigs=rigs)
     if args.lockstep or args.realtime:
         from ehb_hil.bench.ros import lockstep_benchmark, realtime_benchmark
 
         if args.lockstep:
-            lockstep_benchmark(**seconds)
+            lockstep_benchmark(rigs=rigs, **seconds)
         if args.realtime:
             realtime_benchmark(**seconds)
     if args.faults is not None:

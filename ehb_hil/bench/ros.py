@@ -23,17 +23,18 @@ from pathlib import Path
 from typing import Any, Callable
 
 from ehb_hil.campaign.processes import (
-    NodeSpec, Rig, module_command, probe_context, process_cpu_seconds, reserve_domain_id,
+    NodeSpec, Rig, module_command, node_command, probe_context, process_cpu_seconds, reserve_domain_id,
 )
 from ehb_hil.params import SCHEMA
 
 __all__ = ["pingpong_benchmark", "lockstep_benchmark", "realtime_benchmark",
-           "LOCKSTEP_TARGET_STEPS_PER_S", "LOCKSTEP_TARGET_BOUND_FRACTION", "REALTIME_TARGET_LATE_FRACTION",
+           "LOCKSTEP_TARGET_BOUND_FRACTION", "LOCKSTEP_TARGET_COMPOSED_RATIO", "RIGS", "REALTIME_TARGET_LATE_FRACTION",
            "REALTIME_TARGET_MEDIAN_LATENCY_S"]
 
 # The targets the figures are printed against (docs/benchmarks.md#measured-while-the-rig-was-designed measured what the transport allows).
-LOCKSTEP_TARGET_STEPS_PER_S = 2500.0
 LOCKSTEP_TARGET_BOUND_FRACTION = 0.60
+#: The composed rig against the three processes, steps/s measured in the same run.
+LOCKSTEP_TARGET_COMPOSED_RATIO = 2.5
 REALTIME_TARGET_LATE_FRACTION = 0.01
 REALTIME_TARGET_MEDIAN_LATENCY_S = 1.5e-3
 
@@ -158,22 +159,100 @@ def _wait(probe: Any, condition: Callable[[], bool], timeout: float, what: str, 
 
 
 # --------------------------------------------------------------------------- lockstep
-def lockstep_benchmark(seconds: float = 2.0, *, pingpong_n: int = 2000, run_dir: Path | str | None = None,
-                       quiet: bool = False) -> dict[str, float]:
+#: The rigs ``--rig`` measures: each node in a process of its own, or the nodes composed in one process.
+RIGS = ("processes", "composed")
+_RIG_NODE_ORDER = ("reference", "controller", "plant")  # the composed process's node list (stop order)
+
+
+def _rig_specs(rig: str, parameters: dict[str, dict[str, Any]], directory: Path) -> list[NodeSpec]:
+    """The processes of ``rig`` with each node's ``parameters`` (a composed rig reads them from a params file)."""
+    if rig == "processes":
+        return [NodeSpec(name, parameters=parameters.get(name, {})) for name in parameters]
+    import yaml
+
+    params = directory / "rig.yaml"
+    params.write_text(yaml.safe_dump({name: {"ros__parameters": values} for name, values in parameters.items()}))
+    return [NodeSpec("rig", command=node_command("rig") + list(parameters), params_files=[params])]
+
+
+def _cpu_per_step(rig: Rig, cpu0: dict[str, float | None], steps: float) -> dict[str, float]:
+    """µs of CPU (all threads) per step of each process since ``cpu0``."""
+    out = {}
+    for name, process in rig.processes.items():
+        c0, c1 = cpu0.get(name), process.cpu_seconds()
+        out[name] = (c1 - c0) / steps * 1e6 if c0 is not None and c1 is not None and steps > 0 else math.nan
+    return out
+
+
+def _lockstep_run(rig_kind: str, seconds: float, directory: Path) -> dict[str, Any]:
+    """One lockstep rig of ``rig_kind`` measured over ``seconds`` of its plant's reports.
+
+    The probe hears /diagnostics only: a probe on /ehb/truth would take every sample out of a composed
+    rig's process, a cost the campaign's rig does not pay.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from ehb_hil.campaign.probe import ProbeTopic
+    from ehb_hil.nodes.common import TOPIC_DIAGNOSTICS
+
+    sample_rate = SCHEMA["plant"]["sample_rate"].default  # the nodes run their defaults
+    nodes = {name: {} for name in _RIG_NODE_ORDER}
+    with ExitStack() as stack:
+        directory.mkdir(parents=True, exist_ok=True)
+        rig = stack.enter_context(Rig(_rig_specs(rig_kind, nodes, directory), run_dir=directory))
+        context = stack.enter_context(probe_context(rig.domain_id))
+        probe = _probe(context, {TOPIC_DIAGNOSTICS: ProbeTopic(DiagnosticArray, raw=False)})
+        stack.callback(probe.close)
+        diagnostics = probe.messages[TOPIC_DIAGNOSTICS]
+
+        def running() -> list[tuple[float, float]]:
+            """(receipt time, steps) of the plant's reports while it runs."""
+            return [(received, _float(v, "sim_time") * sample_rate)
+                    for received, _, v, _ in _reports(diagnostics, "ehb_hil/plant") if v.get("state") == "running"]
+
+        # The first report while running is a second into the run: start-up and discovery are behind.
+        _wait(probe, lambda: bool(running()), _GRAPH_TIMEOUT + 2.0, "the plant running", rig)
+        first = running()[-1]
+        cpu0 = {name: p.cpu_seconds() for name, p in rig.processes.items()}
+        _wait(probe, lambda: running()[-1][0] - first[0] >= seconds - 0.2, seconds + 5.0,
+              "a plant report after the window", rig)
+        last = running()[-1]
+        steps = last[1] - first[1]
+        cpu = _cpu_per_step(rig, cpu0, steps)
+    wall = last[0] - first[0]
+    in_window = [_float(v, "steps_per_second") for received, _, v, _ in _reports(diagnostics, "ehb_hil/plant")
+                 if first[0] < received <= last[0]]  # each covers the second before it
+    in_window = [v for v in in_window if math.isfinite(v)]
+    return {"steps_per_s": steps / wall if wall > 0 else math.nan,
+            "plant_steps_per_s": statistics.median(in_window) if in_window else math.nan,
+            "steps": steps, "wall_s": wall, "us_per_step": cpu, "us_per_step_total": sum(cpu.values())}
+
+
+def lockstep_benchmark(seconds: float = 2.0, *, pingpong_n: int = 2000, rigs: tuple[str, ...] = RIGS,
+                       rounds: int = 3, run_dir: Path | str | None = None, quiet: bool = False) -> dict[str, Any]:
     """Steps per wall second of plant, controller and reference in lockstep, against the transport bound.
 
-    The ping-pong round trip is measured first, in the same call, so that the ratio compares two
-    figures taken under the same load. Then the three nodes run the default configuration (FTAC,
-    2 rad half-sine) in lockstep with no run_duration; after the first truth sample (start-up and
-    discovery excluded) the probe counts the truth stamps' progress over ``seconds`` of wall time,
-    and the plant's own per-second figure is read from its reports of that window.
+    The ping-pong round trip is measured first, in the same call, so that the ratios compare figures
+    taken under the same load. Then each rig of ``rigs`` runs the default configuration (FTAC, 2 rad
+    half-sine) in lockstep with no run_duration: ``processes`` (three processes) and ``composed``
+    (the three nodes in one process, ``ehb-hil rig``). From the plant's first report while running
+    (start-up and discovery excluded) to its first report ``seconds`` later, the steps are the
+    reports' sim-time progress and the wall time their receipt times' difference; each process's CPU
+    per step is read from /proc over the same window. The rigs take turns for ``rounds`` rounds and
+    each figure is the median over the rounds, the ratio the median of each round's ratio: on a shared
+    machine the speed of the cores drifts (by 2× within minutes on the 2-core machine these figures
+    were taken on), and a ratio of two runs seconds apart is the figure that drift cancels from.
 
     Parameters
     ----------
     seconds : float
-        Wall time measured (s).
+        Wall time measured per rig and round (s).
     pingpong_n : int
         Round trips of the ping-pong bound.
+    rigs : tuple of str
+        Which rigs, from :data:`RIGS`.
+    rounds : int
+        Turns of each rig.
     run_dir : path, optional
         The nodes' output (a temporary directory if omitted).
     quiet : bool
@@ -182,64 +261,72 @@ def lockstep_benchmark(seconds: float = 2.0, *, pingpong_n: int = 2000, run_dir:
     Returns
     -------
     dict
-        ``steps_per_s`` (truth stamps / wall), ``plant_steps_per_s`` (median of the plant's reports in
-        the window, NaN if none), ``steps`` and ``wall_s`` of the window, ``pingpong_median_s``,
-        ``pingpong_p99_s``, ``bound_steps_per_s``, ``fraction_of_bound``, ``target_steps_per_s``,
-        ``target_fraction``, ``meets_targets`` (1.0 or 0.0).
+        ``pingpong_median_s``, ``pingpong_p99_s``, ``bound_steps_per_s``, and per rig (``processes``,
+        ``composed``) a dict of ``steps_per_s`` (steps / wall), ``plant_steps_per_s`` (median of
+        the plant's reports in the window, NaN if none), ``steps``, ``wall_s``, ``us_per_step`` (process
+        -> µs of CPU per step), ``us_per_step_total``, ``fraction_of_bound``; with both rigs
+        ``composed_ratio`` (composed / processes steps/s); the targets and ``meets_targets`` (1.0 or
+        0.0). The top-level ``steps_per_s`` and ``fraction_of_bound`` are the three processes'.
     """
-    from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import JointState
-
-    from ehb_hil.campaign.probe import ProbeTopic
-    from ehb_hil.nodes.common import TOPIC_DIAGNOSTICS, TOPIC_TRUTH, stamp_to_ns
-
-    sample_rate = SCHEMA["plant"]["sample_rate"].default  # the nodes run their defaults
+    unknown = [r for r in rigs if r not in RIGS]
+    if unknown or not rigs:
+        raise ValueError(f"rigs: expected some of {', '.join(RIGS)}, got {list(rigs)}")
+    if rounds < 1:
+        raise ValueError(f"rounds: expected an integer >= 1, got {rounds}")
     with ExitStack() as stack:
         directory = _run_dir(run_dir, stack, "ehb_hil_bench_lockstep_")
         ping = pingpong_benchmark(pingpong_n, run_dir=directory / "pingpong", quiet=True)
-        rig = stack.enter_context(Rig([NodeSpec("plant"), NodeSpec("reference")], run_dir=directory))
-        context = stack.enter_context(probe_context(rig.domain_id))
-        probe = _probe(context, {TOPIC_TRUTH: JointState, TOPIC_DIAGNOSTICS: ProbeTopic(DiagnosticArray, raw=False)})
-        stack.callback(probe.close)
-        diagnostics = probe.messages[TOPIC_DIAGNOSTICS]
-        truth = probe.messages[TOPIC_TRUTH]
-        # The controller last, once the probe is known to the plant: the run starts with it.
-        _wait(probe, lambda: bool(_reports(diagnostics, "ehb_hil/plant")), _GRAPH_TIMEOUT, "a plant report", rig)
-        rig.start_node(NodeSpec("controller"))
-        _wait(probe, lambda: bool(truth), _GRAPH_TIMEOUT, "the first truth sample", rig)
-        start_index = len(truth)
-        probe.spin(seconds)
-        end_index = len(truth)
-        window = truth[start_index - 1:end_index]
-    (t0, first), (t1, last) = window[0], window[-1]
-    # Truth k is stamped k / sample_rate: the stamps' progress is the number of steps.
-    steps = (stamp_to_ns(deserialize_message(last, JointState).header.stamp)
-             - stamp_to_ns(deserialize_message(first, JointState).header.stamp)) * sample_rate * 1e-9
-    wall = t1 - t0
-    rate = steps / wall if wall > 0 else math.nan
-    in_window = [_float(v, "steps_per_second") for received, _, v, _ in _reports(diagnostics, "ehb_hil/plant")
-                 if t0 + 1.0 <= received <= t1 + 0.5]  # each covers the second before it
-    in_window = [v for v in in_window if math.isfinite(v)]
-    plant_rate = statistics.median(in_window) if in_window else math.nan
+        turns = [{rig: _lockstep_run(rig, seconds, directory / f"{rig}-{i}") for rig in rigs} for i in range(rounds)]
+    runs = {rig: _median_run([turn[rig] for turn in turns]) for rig in rigs}
     bound = ping["bound_steps_per_s"]
-    fraction = rate / bound
-    meets = rate >= LOCKSTEP_TARGET_STEPS_PER_S and fraction >= LOCKSTEP_TARGET_BOUND_FRACTION
-    result = {"steps_per_s": rate, "plant_steps_per_s": plant_rate, "steps": steps, "wall_s": wall,
-              "pingpong_median_s": ping["median_s"], "pingpong_p99_s": ping["p99_s"], "bound_steps_per_s": bound,
-              "fraction_of_bound": fraction, "target_steps_per_s": LOCKSTEP_TARGET_STEPS_PER_S,
-              "target_fraction": LOCKSTEP_TARGET_BOUND_FRACTION, "meets_targets": float(meets)}
+    result: dict[str, Any] = {"pingpong_median_s": ping["median_s"], "pingpong_p99_s": ping["p99_s"],
+                              "bound_steps_per_s": bound, "target_fraction": LOCKSTEP_TARGET_BOUND_FRACTION,
+                              "target_composed_ratio": LOCKSTEP_TARGET_COMPOSED_RATIO}
+    for rig, run in runs.items():
+        run["fraction_of_bound"] = run["steps_per_s"] / bound
+        result[rig] = run
+    meets = True
+    if "processes" in runs:
+        result["steps_per_s"] = runs["processes"]["steps_per_s"]
+        result["fraction_of_bound"] = runs["processes"]["fraction_of_bound"]
+        meets = result["fraction_of_bound"] >= LOCKSTEP_TARGET_BOUND_FRACTION
+    if len(runs) == 2:
+        result["composed_ratios"] = [t["composed"]["steps_per_s"] / t["processes"]["steps_per_s"] for t in turns]
+        result["composed_ratio"] = statistics.median(result["composed_ratios"])
+        meets = meets and result["composed_ratio"] >= LOCKSTEP_TARGET_COMPOSED_RATIO
+    result["meets_targets"] = float(meets)
     if not quiet:
-        print(f"lockstep, plant + controller (ftac) + reference, 3 processes, {steps:.0f} steps in {wall:.2f} s wall")
-        print(f"  {'figure':<34}{'value':>12}{'target':>12}")
-        print(f"  {'steps/s (truth stamps)':<34}{rate:>12,.0f}{LOCKSTEP_TARGET_STEPS_PER_S:>12,.0f}")
-        print(f"  {'steps/s (plant reports, median)':<34}{plant_rate:>12,.0f}")
-        print(f"  {'ping-pong round trip median, ms':<34}{ping['median_s'] * 1e3:>12.3f}")
-        print(f"  {'ping-pong round trip p99, ms':<34}{ping['p99_s'] * 1e3:>12.3f}")
-        print(f"  {'bound 1/median, steps/s':<34}{bound:>12,.0f}")
-        print(f"  {'fraction of the bound':<34}{fraction:>12.0%}{LOCKSTEP_TARGET_BOUND_FRACTION:>12.0%}")
-        print(f"  targets {'met' if meets else 'NOT met'}")
+        _print_lockstep(result, runs, ping)
     return result
+
+
+def _median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The median over rounds of each figure of :func:`_lockstep_run` (and of each process's CPU)."""
+    out: dict[str, Any] = {key: statistics.median(r[key] for r in runs) for key in runs[0] if key != "us_per_step"}
+    out["us_per_step"] = {name: statistics.median(r["us_per_step"][name] for r in runs)
+                          for name in runs[0]["us_per_step"]}
+    out["rounds"] = [r["steps_per_s"] for r in runs]
+    return out
+
+
+def _print_lockstep(result: dict[str, Any], runs: dict[str, dict[str, Any]], ping: dict[str, float]) -> None:
+    print(f"lockstep, plant + controller (ftac) + reference; ping-pong round trip median "
+          f"{ping['median_s'] * 1e3:.3f} ms (p99 {ping['p99_s'] * 1e3:.3f} ms), bound 1/median "
+          f"{result['bound_steps_per_s']:,.0f} steps/s")
+    print(f"  {'rig (median of the rounds)':<28}{'steps/s':>10}{'(plant)':>10}{'of bound':>10}   CPU per step, µs")
+    for rig, run in runs.items():
+        label = "3 processes" if rig == "processes" else "composed (1 process)"
+        cpu = ", ".join(f"{name} {us:.0f}" for name, us in run["us_per_step"].items())
+        print(f"  {label:<28}{run['steps_per_s']:>10,.0f}{run['plant_steps_per_s']:>10,.0f}"
+              f"{run['fraction_of_bound']:>10.0%}   {cpu} (total {run['us_per_step_total']:.0f})")
+    if "processes" in runs:
+        print(f"  3 processes: {result['fraction_of_bound']:.0%} of the bound (target "
+              f"≥ {LOCKSTEP_TARGET_BOUND_FRACTION:.0%})")
+    if "composed_ratio" in result:
+        rounds = ", ".join(f"×{r:.2f}" for r in result["composed_ratios"])
+        print(f"  composed / 3 processes: ×{result['composed_ratio']:.2f} (median of the rounds {rounds}; target "
+              f"≥ ×{LOCKSTEP_TARGET_COMPOSED_RATIO:g})")
+    print(f"  targets {'met' if result['meets_targets'] else 'NOT met'}")
 
 
 # --------------------------------------------------------------------------- realtime
@@ -342,19 +429,76 @@ def realtime_benchmark(seconds: float = 5.0, *, rate: float = 1000.0, run_dir: P
 
 
 # --------------------------------------------------------------------------- recorder
-def recorder_benchmark(duration: float = 3.0 * math.pi + 0.25, *, run_dir: Path | str | None = None,
-                       quiet: bool = False) -> dict[str, float]:
-    """CPU of the recorder while it records a whole lockstep test at the campaign's topic rates.
+def _recorder_run(rig_kind: str, duration: float, directory: Path) -> dict[str, Any]:
+    """One whole lockstep test of ``duration`` with the recorder, on ``rig_kind``; figures of the run."""
+    import yaml
 
-    The recorder starts first; plant, controller and reference wait for it (``wait_for_recorder``), so
-    it sees every message. Its CPU time is read from /proc over the run, from the plant's first step to
-    the plant's "run complete", next to the wall time and the number of messages it wrote, and the CPU
-    time per lockstep step of each of the four processes over the same window.
+    bag = directory / "bag"
+    directory.mkdir(parents=True, exist_ok=True)
+    recorder = {"output": str(bag), "test_name": "bench"}
+    nodes = {"reference": {"wait_for_recorder": True}, "controller": {"wait_for_recorder": True},
+             "plant": {"wait_for_recorder": True, "run_duration": duration}}
+    with ExitStack() as stack:
+        if rig_kind == "processes":
+            # The recorder first; plant, controller and reference wait for it (wait_for_recorder).
+            rig = stack.enter_context(Rig([NodeSpec("recorder", parameters=recorder)], run_dir=directory / "rec"))
+            deadline = time.monotonic() + _GRAPH_TIMEOUT
+            while "recording" not in rig["recorder"].tail(20):
+                if time.monotonic() > deadline:
+                    raise RuntimeError("the recorder did not start\n" + rig.describe())
+                time.sleep(0.05)
+            for spec in _rig_specs("processes", nodes, directory):
+                rig.start_node(spec)
+            plant, recorder_process = "plant", "recorder"
+        else:
+            specs = _rig_specs("composed", {**nodes, "recorder": recorder}, directory)
+            rig = stack.enter_context(Rig(specs, run_dir=directory / "rec"))
+            plant = recorder_process = "rig"
+        cpu0 = wall0 = None
+        deadline = time.monotonic() + _GRAPH_TIMEOUT + 10.0 * duration
+        while True:
+            log = rig[plant].tail(60)
+            if cpu0 is None and "lockstep started" in log:
+                cpu0 = {name: p.cpu_seconds() for name, p in rig.processes.items()}
+                wall0 = time.monotonic()
+            if "run complete" in log:
+                break
+            if time.monotonic() > deadline:
+                raise RuntimeError("the run did not complete\n" + rig.describe())
+            time.sleep(0.02)
+        wall1 = time.monotonic()
+        steps = round(duration * _sample_rate())
+        if cpu0 is None:
+            cpu0, wall0 = {name: p.cpu_seconds() for name, p in rig.processes.items()}, wall1
+        # CPU per lockstep step of each process over the run (all threads, DDS included).
+        per_step = _cpu_per_step(rig, cpu0, steps)
+        waited = re.search(r"(\d+) waits for the recorder \(([\d.]+) s\)", log)
+        rig[recorder_process].stop()
+        counts = yaml.safe_load((bag / "run.yaml").read_text())["message_counts"]
+    wall = wall1 - wall0
+    return {"wall_s": wall, "messages": sum(counts.values()),
+            "steps_per_s": duration * _sample_rate() / wall if wall > 0 else math.nan,
+            "us_per_step": per_step, "us_per_step_total": sum(per_step.values()),
+            "recorder_waits": int(waited.group(1)) if waited else 0,
+            "recorder_wait_s": float(waited.group(2)) if waited else 0.0}
+
+
+def recorder_benchmark(duration: float = 3.0 * math.pi + 0.25, *, rigs: tuple[str, ...] = RIGS,
+                       run_dir: Path | str | None = None, quiet: bool = False) -> dict[str, dict[str, Any]]:
+    """CPU per step of every process while the recorder records a whole lockstep test, on each rig.
+
+    The recorder starts first (separate processes) or with the others (composed); plant, controller
+    and reference wait for it (``wait_for_recorder``), so it sees every message. Each process's CPU
+    time is read from /proc from the plant's first step to its "run complete", next to the wall time
+    and the number of messages written. The ``processes`` rig is what a campaign test ran on before
+    composition; ``composed`` is what it runs on now (:mod:`ehb_hil.campaign.layout`).
 
     Parameters
     ----------
     duration : float
         Simulated time of the run (s); the default is one HIL test (0.25 s lead-in + 3π s).
+    rigs : tuple of str
+        Which rigs, from :data:`RIGS`.
     run_dir : path, optional
         Output directory (temporary if omitted).
     quiet : bool
@@ -363,69 +507,32 @@ def recorder_benchmark(duration: float = 3.0 * math.pi + 0.25, *, run_dir: Path 
     Returns
     -------
     dict
-        ``cpu_s``, ``wall_s``, ``cores`` (cpu/wall), ``messages``, ``us_per_message``, ``steps_per_s``,
-        ``us_per_step`` (process name -> µs of CPU per step, all threads).
+        Rig -> ``wall_s``, ``messages``, ``steps_per_s``, ``us_per_step`` (process name -> µs of CPU per
+        step, all threads), ``us_per_step_total``, ``recorder_waits``, ``recorder_wait_s``.
     """
-    import yaml
-
+    unknown = [r for r in rigs if r not in RIGS]
+    if unknown or not rigs:
+        raise ValueError(f"rigs: expected some of {', '.join(RIGS)}, got {list(rigs)}")
     with ExitStack() as stack:
         directory = _run_dir(run_dir, stack, "ehb_hil_bench_recorder_")
-        bag = directory / "bag"
-        recorder = NodeSpec("recorder", parameters={"output": str(bag), "test_name": "bench"})
-        rig = stack.enter_context(Rig([recorder], run_dir=directory / "rec"))
-        deadline = time.monotonic() + _GRAPH_TIMEOUT
-        while "recording" not in rig["recorder"].tail(20):
-            if time.monotonic() > deadline:
-                raise RuntimeError("the recorder did not start\n" + rig.describe())
-            time.sleep(0.05)
-        for spec in (NodeSpec("reference", parameters={"wait_for_recorder": True}),
-                     NodeSpec("controller", parameters={"wait_for_recorder": True}),
-                     NodeSpec("plant", parameters={"wait_for_recorder": True, "run_duration": duration})):
-            rig.start_node(spec)
-        cpu0 = wall0 = None
-        deadline = time.monotonic() + _GRAPH_TIMEOUT + 10.0 * duration
-        while True:
-            log = rig["plant"].tail(40)
-            if cpu0 is None and "lockstep started" in log:
-                cpu0, wall0 = rig["recorder"].cpu_seconds(), time.monotonic()
-                nodes0 = {name: rig[name].cpu_seconds() for name in _RECORDER_RUN_NODES}
-            if "run complete" in log:
-                break
-            if time.monotonic() > deadline:
-                raise RuntimeError("the run did not complete\n" + rig.describe())
-            time.sleep(0.02)
-        cpu1, wall1 = rig["recorder"].cpu_seconds(), time.monotonic()
-        waited = re.search(r"(\d+) waits for the recorder \(([\d.]+) s\)", log)
-        nodes1 = {name: rig[name].cpu_seconds() for name in _RECORDER_RUN_NODES}
-        if cpu0 is None:
-            cpu0, wall0, nodes0 = cpu1, wall1, nodes1
-        rig["recorder"].stop()
-        counts = yaml.safe_load((bag / "run.yaml").read_text())["message_counts"]
-    messages = sum(counts.values())
-    cpu, wall = (cpu1 or 0.0) - (cpu0 or 0.0), wall1 - wall0
-    steps = round(duration * _sample_rate())
-    # CPU per lockstep step of each process over the same window (all threads, DDS included).
-    per_step = {name: ((nodes1[name] - nodes0[name]) / steps * 1e6
-                       if nodes0[name] is not None and nodes1[name] is not None and steps else math.nan)
-                for name in _RECORDER_RUN_NODES}
-    result = {"cpu_s": cpu, "wall_s": wall, "cores": cpu / wall if wall > 0 else math.nan, "messages": messages,
-              "us_per_message": cpu / messages * 1e6 if messages else math.nan,
-              "steps_per_s": duration * _sample_rate() / wall if wall > 0 else math.nan,
-              "us_per_step": per_step,
-              "recorder_waits": int(waited.group(1)) if waited else 0,
-              "recorder_wait_s": float(waited.group(2)) if waited else 0.0}
+        result = {rig: _recorder_run(rig, duration, directory / rig) for rig in rigs}
     if not quiet:
-        print(f"recorder during one lockstep test ({duration:.3f} s simulated), {messages} messages written")
-        print(f"  CPU {cpu:.2f} s over {wall:.2f} s wall = {result['cores']:.2f} core, "
-              f"{result['us_per_message']:.0f} µs per message; lockstep {result['steps_per_s']:,.0f} steps/s "
-              "with the recorder")
-        print("  CPU per step, µs: " + ", ".join(f"{name} {us:.0f}" for name, us in per_step.items()))
-        print(f"  the plant waited for the recorder to write {result['recorder_waits']} times, "
-              f"{result['recorder_wait_s']:.3f} s in all (back-pressure, recorder_max_lead)")
+        print(f"one lockstep test with the recorder ({duration:.3f} s simulated, "
+              f"{round(duration * _sample_rate())} steps)")
+        print(f"  {'rig':<28}{'steps/s':>10}{'messages':>10}   CPU per step, µs (all threads)")
+        for rig, run in result.items():
+            label = "4 processes" if rig == "processes" else "composed (1 process)"
+            cpu = ", ".join(f"{name} {us:.0f}" for name, us in run["us_per_step"].items())
+            print(f"  {label:<28}{run['steps_per_s']:>10,.0f}{run['messages']:>10}   {cpu} "
+                  f"(total {run['us_per_step_total']:.0f})")
+        if len(result) == 2:
+            print(f"  composed / processes: ×{result['composed']['steps_per_s'] / result['processes']['steps_per_s']:.2f}"
+                  f" steps/s, ×{result['composed']['us_per_step_total'] / result['processes']['us_per_step_total']:.2f}"
+                  " CPU per step")
+        for rig, run in result.items():
+            print(f"  {rig}: the plant waited for the recorder to write {run['recorder_waits']} times, "
+                  f"{run['recorder_wait_s']:.3f} s in all (back-pressure, recorder_max_lead)")
     return result
-
-
-_RECORDER_RUN_NODES = ("plant", "controller", "reference", "recorder")
 
 
 def _sample_rate() -> float:

@@ -26,12 +26,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import functools
 import math
 import os
 import shutil
 import signal as signal_module
-import subprocess
 import sys
 import threading
 import time
@@ -46,6 +44,8 @@ import yaml
 
 from ehb_hil.campaign import CampaignError
 from ehb_hil.campaign.claims import SETTLING_TIME, evaluate_claims, settling_key
+from ehb_hil.campaign.layout import (COMPOSED, REALTIME_PRIORITY, RIG_CHOICES, RIG_NODES, STOP_ORDER, Layout,
+                                     layout_for, realtime_prefix, realtime_priority_available)
 from ehb_hil.campaign.processes import NodeSpec, Rig, probe_context, process_cpu_seconds, reserve_domain_id
 from ehb_hil.campaign.scenario import (Scenario, ScenarioTest, configure_tests, load_scenario, resolve_tests,
                                        run_duration)
@@ -56,9 +56,6 @@ from ehb_hil.wire import Rejected, clock_from_cdr
 
 __all__ = ["CampaignOptions", "run_campaign", "run_test", "node_executable", "main", "campaign_main"]
 
-#: Stop order at the end of a test; the recorder last, so it sees everything the others published.
-STOP_ORDER = ("reference", "controller", "plant", "recorder")
-_RIG_NODES = ("plant", "controller", "reference")
 _STATUS_PREFIX = "ehb_hil/"
 _LOG_TAIL = 12
 
@@ -77,9 +74,12 @@ class CampaignOptions:
         Wall time each node has to exit after SIGINT before it is killed (s); the recorder gets
         twice as long (it closes the bag).
     jobs : int
-        Tests run at once (lockstep only; each on its own domain). Realtime runs one at a time.
+        Tests run at once (lockstep only; each on its own domain), 0 for one per usable core
+        (:func:`campaign_jobs`). Realtime runs one at a time.
     live : bool or None
         Live progress line: None = only on a terminal.
+    rig : str
+        ``auto``, ``composed`` or ``processes``: where the nodes run (:mod:`ehb_hil.campaign.layout`).
     """
 
     startup_timeout: float = 60.0
@@ -87,6 +87,7 @@ class CampaignOptions:
     stop_timeout: float = 5.0
     jobs: int = 1
     live: bool | None = None
+    rig: str = "auto"
 
 
 # ------------------------------------------------------------------------------------------ output
@@ -173,7 +174,7 @@ def _nested(values: Mapping[str, Any]) -> dict[str, Any]:
 
 def write_params_file(config: Mapping[str, Mapping[str, Any]], path: Path) -> Path:
     """The full parameter set of plant, controller and reference as one ROS 2 params file."""
-    document = {node: {"ros__parameters": _nested(config[node])} for node in _RIG_NODES}
+    document = {node: {"ros__parameters": _nested(config[node])} for node in RIG_NODES}
     path.write_text("# Written by ehb-hil campaign: the complete parameters of this test.\n"
                     + yaml.safe_dump(document, sort_keys=False))
     return path
@@ -269,59 +270,6 @@ def _open_probe(context: Any, test: str, watch: _Watch, *, clock: bool = False) 
 
         topics[TOPIC_CLOCK] = ProbeTopic(Clock, depth=1, callback=watch.on_clock)
     return Probe(context, f"campaign_probe_{test}", topics, rosout=True)
-
-
-#: SCHED_FIFO priority of realtime node processes (1-99; low: kernel threads keep precedence).
-REALTIME_PRIORITY = 10
-
-
-@functools.cache
-def realtime_priority_available() -> bool:
-    """Whether node processes can be started at SCHED_FIFO priority here (``chrt``, root or CAP_SYS_NICE).
-
-    Probed once per process (a ``chrt`` subprocess): what the process may do does not change.
-    """
-    if shutil.which("chrt") is None:
-        return False
-    try:
-        return subprocess.run(["chrt", "--fifo", str(REALTIME_PRIORITY), "true"], capture_output=True,
-                              timeout=5).returncode == 0
-    except (OSError, subprocess.SubprocessError):
-        return False
-
-
-def realtime_prefix() -> list[str]:
-    """The command prefix that starts a realtime node at SCHED_FIFO :data:`REALTIME_PRIORITY`; empty where
-    not allowed."""
-    return ["chrt", "--fifo", str(REALTIME_PRIORITY)] if realtime_priority_available() else []
-
-
-def _node_specs(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], params: Path, bag: Path,
-                mode: str) -> list[NodeSpec]:
-    exe = node_executable()
-    lockstep = mode == "lockstep"
-    if not lockstep:
-        # A HIL loop on the wall clock runs at real-time priority, as on the real rig's target: the
-        # timer-driven nodes then keep their 1 kHz against ordinary load (Linux still reserves 5 % of
-        # each core for everything else, so a runaway node cannot lock the machine). The recorder
-        # too, at the same priority: below the loop's, on two cores, it lost 80 % of the truth.
-        exe = realtime_prefix() + exe
-    duration = run_duration(config)
-    specs = {
-        # The reference waits for the recorder in both modes: realtime, its profile is the test's clock.
-        "reference": NodeSpec("reference", command=exe + ["reference"], params_files=[params],
-                              parameters={"wait_for_recorder": True}),
-        "controller": NodeSpec("controller", command=exe + ["controller"], params_files=[params],
-                               parameters={"wait_for_recorder": lockstep}),
-        "plant": NodeSpec("plant", command=exe + ["plant"], params_files=[params],
-                          # Realtime: the reference's profile is the test's clock (it starts last).
-                          parameters={"wait_for_recorder": lockstep, "run_duration": duration if lockstep else 0.0,
-                                      # The probe times the faults on /clock: it must hear sample 0 too.
-                                      "clock_observers": 1 if test.faults and lockstep else 0}),
-        "recorder": NodeSpec("recorder", command=exe + ["recorder"],
-                             parameters={"output": str(bag), "test_name": test.name, "clock_mode": mode}),
-    }
-    return [specs[name] for name in STOP_ORDER]
 
 
 def _settling_figures(data: Any, score: Mapping[str, Any], bands: Sequence[float]) -> dict[str, float | None]:
@@ -444,9 +392,12 @@ class _TestRun:
         self.bag = test_dir / "bag"
         params = write_params_file(config, test_dir / "params.yaml")
         self.simulated = run_duration(config)
+        self.layout: Layout = layout_for(test, config, params, self.bag, mode=mode, rig=options.rig,
+                                         executable=node_executable())
         self.entry: dict[str, Any] = {
             "name": test.name, "title": test.title, "status": "failed", "reason": None, "log_tail": None,
             "bag": str(self.bag), "params": str(params), "report": None, "score": None, "figures": {}, "mode": mode,
+            "rig": self.layout.rig, "rig_reason": self.layout.reason,
             "realtime_priority": REALTIME_PRIORITY if mode == "realtime" and realtime_priority_available() else None}
         self.watch = _Watch()
         self.wall0 = time.monotonic()
@@ -454,7 +405,7 @@ class _TestRun:
         self.failure: tuple[str, str] | None = None  # (reason, node whose log tail goes with it)
         self.pending_faults = sorted(test.faults, key=lambda f: f.at)
         self.fired: list[dict[str, Any]] = []
-        self.specs = _node_specs(test, config, params, self.bag, mode)
+        self.specs = list(self.layout.specs)
         self.run_start: float | None = None
         self.codes: dict[str, int] = {}
         self.rig: Rig | None = None
@@ -502,15 +453,20 @@ class _TestRun:
         if self.abort.is_set():
             self.failure = ("interrupted", "")
             return True
-        dead = [name for name in STOP_ORDER if name in rig.processes and not rig[name].alive]
+        dead = [name for name in self.layout.names if name in rig.processes and not rig[name].alive]
         if dead:
             name = dead[0]
             fault = next((f for f in self.fired if f["node"] == name), None)
             cause = f" (the scenario's fault: {fault['signal']} at t = {fault['at_sim_time']:.3f} s)" if fault else ""
-            self.failure = (f"{name} {_signal_name(rig[name].returncode)} during the test at "
+            self.failure = (f"{self._process_label(name)} {_signal_name(rig[name].returncode)} during the test at "
                             f"t = {watch.sim_time:.3f} s{cause}", name)
             return True
         return watch.state in ("complete", "diverged") or (self.mode == "realtime" and watch.profile_done)
+
+    def _process_label(self, process: str) -> str:
+        """A process as the reasons name it: the node, or the composed rig with the nodes it holds."""
+        held = [node for node, owner in self.layout.process_of.items() if owner == process]
+        return process if held == [process] else f"{process} ({', '.join(held)})"
 
     # ---------------------------------------------------------------------------------- wait for the graph
     def _wait_for_start(self) -> bool:
@@ -532,10 +488,11 @@ class _TestRun:
                 self.timing["startup_s"] = now - self.wall0
                 return True
             if now - started_at > self.options.startup_timeout:
-                silent = [n for n in _RIG_NODES if n not in self.watch.last_seen]
+                silent = [n for n in RIG_NODES if n not in self.watch.last_seen]
                 self.failure = (f"the rig did not start within {self.options.startup_timeout:g} s (plant state "
                                 f"{self.watch.state or 'unknown'}; no diagnostics from "
-                                f"{', '.join(silent) or 'none missing'})", silent[0] if silent else "plant")
+                                f"{', '.join(silent) or 'none missing'})",
+                                self.layout.process_of[silent[0] if silent else "plant"])
                 return False
             self.progress.update(self.test.name, "starting")
         return False
@@ -550,11 +507,11 @@ class _TestRun:
             if watch.sim_time > last_progress[1]:
                 last_progress = (now, watch.sim_time)
             elif now - last_progress[0] > self.options.stall_timeout:
-                stale = sorted(_RIG_NODES, key=lambda n: watch.last_seen.get(n, 0.0))
+                stale = sorted(RIG_NODES, key=lambda n: watch.last_seen.get(n, 0.0))
                 culprit = stale[0] if now - watch.last_seen.get(stale[0], 0.0) > 3.0 else "plant"
                 self.failure = (f"no progress for {self.options.stall_timeout:g} s at t = {watch.sim_time:.3f} s: "
                                 f"{culprit} hung (last diagnostics {now - watch.last_seen.get(culprit, now):.1f} s "
-                                "ago)", culprit)
+                                "ago)", self.layout.process_of[culprit])
                 return
             self._fire_faults()
             rtf = watch.sim_time / (now - self.run_start) if now > self.run_start else 0.0
@@ -576,10 +533,12 @@ class _TestRun:
         """After the run: let what is in flight be recorded, and take the run's timing."""
         end = time.monotonic()
         timing, watch = self.timing, self.watch
-        if self.failure is None and self.mode == "lockstep":
+        if self.failure is None and self.mode == "lockstep" and self.layout.rig != COMPOSED:
             # (Realtime nodes keep ticking on their timers, so they never go idle.) The last samples may
             # still be in flight (async writers, a recorder behind on a loaded machine): stopping a
-            # writer now would lose them, so wait until every process is idle.
+            # writer now would lose them, so wait until every process is idle. A composed rig has
+            # nothing in flight: a sample reaches the recorder within its publish, and the plant
+            # reports 'complete' only once the recorder has the whole run on disk.
             timing["drain_s"] = _wait_until_idle(self.rig, timeout=self.options.stop_timeout * 2)
         if self.failure is None:
             # The recorder asks the nodes for their parameters (run.yaml): give it the time to hear
@@ -603,15 +562,16 @@ class _TestRun:
         stop_start = time.monotonic()
         # SIGINT to reference, controller and plant in that order, then wait for them together (each
         # takes 0.2-0.4 s to shut rclpy down; one after the other cost a second per test); the
-        # recorder only once they are gone.
-        rig_nodes = [n for n in STOP_ORDER if n != "recorder" and n in rig.processes]
+        # recorder only once they are gone. A composed rig closes its nodes in that order itself.
+        layout = self.layout
+        rig_nodes = [n for n in layout.names if not layout.holds_recorder(n) and n in rig.processes]
         for name in rig_nodes:
             rig[name].send_signal(signal_module.SIGINT)
         for name in rig_nodes:
             rig[name].wait(stop_timeout)
-        for name in STOP_ORDER:
+        for name in layout.names:
             if name in rig.processes:  # no-op for an exited node; a hung one is signalled again, then killed
-                timeout = stop_timeout * (2 if name == "recorder" else 1)
+                timeout = stop_timeout * (2 if layout.holds_recorder(name) else 1)
                 self.codes[name] = rig[name].stop(signal_module.SIGINT, timeout)
         rig.stop()
         self.timing["stop_s"] = time.monotonic() - stop_start
@@ -620,7 +580,7 @@ class _TestRun:
         """Exit codes, hung nodes and fired faults into the entry; a failure if the run did not end well."""
         entry, rig, codes = self.entry, self.rig, self.codes
         entry["exit_codes"] = codes
-        entry["hung"] = [n for n in STOP_ORDER if n in rig.processes and rig[n].hung]
+        entry["hung"] = [n for n in self.layout.names if n in rig.processes and rig[n].hung]
         entry["faults_fired"] = self.fired
         if self.failure is None and self.watch.state == "diverged":
             self.failure = ("the plant diverged (state not finite): stepping stopped", "plant")
@@ -629,7 +589,7 @@ class _TestRun:
                             entry["hung"][0])
         if self.failure is None and any(code not in (0, None) for code in codes.values()):
             name = next(n for n, c in codes.items() if c not in (0, None))
-            self.failure = (f"{name} ended with {_signal_name(codes[name])}", name)
+            self.failure = (f"{self._process_label(name)} ended with {_signal_name(codes[name])}", name)
 
     def _repair_bag(self) -> None:
         """A bag left without its metadata (recorder killed): repair it so that what was recorded is kept."""
@@ -692,7 +652,7 @@ def parameters_captured(bag: Path) -> bool:
         run = yaml.safe_load((bag / "run.yaml").read_text()) or {}
     except (OSError, yaml.YAMLError):
         return False
-    return isinstance(run, dict) and set(_RIG_NODES) <= set(run.get("parameters") or {})
+    return isinstance(run, dict) and set(RIG_NODES) <= set(run.get("parameters") or {})
 
 
 def _wait_for_parameters(bag: Path, *, timeout: float) -> float:
@@ -767,6 +727,36 @@ def _start_realtime(rig: Rig, specs: Sequence[NodeSpec], probe: Any, watch: _Wat
 
 
 # ------------------------------------------------------------------------------------------ campaign
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity, which a container or ``taskset`` narrows)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def parse_jobs(value: str | int) -> int:
+    """``--jobs``: an integer >= 1, or ``auto`` (0 here: one test per usable core, :func:`campaign_jobs`)."""
+    if value == "auto":
+        return 0
+    try:
+        jobs = int(value)
+    except (TypeError, ValueError):
+        jobs = 0
+    if jobs < 1 or str(value).strip() != str(jobs):
+        raise CampaignError(f"--jobs: expected an integer >= 1 or auto, got {value}")
+    return jobs
+
+
+def campaign_jobs(options: CampaignOptions, mode: str, tests: int) -> int:
+    """Tests run at once: 1 in realtime (each node needs its core), else ``options.jobs`` (0: one per usable
+    core), never more than there are tests."""
+    if mode == "realtime":
+        return 1
+    wanted = options.jobs if options.jobs > 0 else usable_cores()
+    return max(1, min(wanted, tests))
+
+
 def run_campaign(scenario: Scenario, tests: Sequence[ScenarioTest], configs: Mapping[str, Mapping[str, Any]],
                  out: Path, *, mode: str, options: CampaignOptions | None = None,
                  progress: Progress | None = None, config_files: Sequence[str] = ()) -> dict[str, Any]:
@@ -782,7 +772,7 @@ def run_campaign(scenario: Scenario, tests: Sequence[ScenarioTest], configs: Map
     options = options or CampaignOptions()
     progress = progress or Progress(live=options.live)
     bands = sorted({c.band for c in scenario.claims if c.metric == SETTLING_TIME and c.band is not None})
-    jobs = 1 if mode == "realtime" else max(1, min(options.jobs, len(tests)))
+    jobs = campaign_jobs(options, mode, len(tests))
     abort = threading.Event()
     results: dict[str, dict[str, Any]] = {}
     lock = threading.Lock()
@@ -797,7 +787,8 @@ def run_campaign(scenario: Scenario, tests: Sequence[ScenarioTest], configs: Map
         summary.clear()
         summary.update({
             "scenario": scenario.name, "description": scenario.description, "scenario_file": str(scenario.path),
-            "mode": mode, "jobs": jobs, "config_files": list(config_files), "status": status,
+            "mode": mode, "jobs": jobs, "rig_requested": options.rig,
+            "rig": {r["name"]: r.get("rig") for r in ordered}, "config_files": list(config_files), "status": status,
             "started": started, "wall_s": time.monotonic() - wall0,
             "simulated_s": sum(r["timing"]["simulated_s"] for r in ordered),
             "tests_selected": [t.name for t in tests],
@@ -905,7 +896,8 @@ def _end_line(index: int, total: int, entry: Mapping[str, Any]) -> str:
         parts.append(f"max|x1−r| {_num(true['max_abs_e_ideal'])} rad, max|z1| measured "
                      f"{_num(measured['max_abs_z1'])} rad, peak u {_num(true['peak_abs_u'], 0)} N·m")
     rtf = timing.get("real_time_factor")
-    parts.append(f"{timing.get('wall_s', 0):.1f} s wall" + (f", ×{rtf:.2f} real time" if rtf else ""))
+    parts.append(f"{timing.get('wall_s', 0):.1f} s wall" + (f", ×{rtf:.2f} real time" if rtf else "")
+                 + f", {entry.get('rig', 'processes')} rig")
     line = ", ".join(parts)
     if entry.get("reason"):
         line += f"\n      reason: {entry['reason']}"
@@ -929,8 +921,12 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--tests", action="append", metavar="NAMES", help="run only these tests (comma-separated, "
                    "repeatable)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), help="clock mode (default: the scenario's)")
-    p.add_argument("--jobs", type=int, default=1, metavar="N",
-                   help="lockstep tests run at once, each on its own ROS domain (default 1)")
+    p.add_argument("--jobs", default="auto", metavar="N|auto",
+                   help="lockstep tests run at once, each on its own ROS domain; auto: one per core this process "
+                   "may use (default auto; realtime runs one at a time)")
+    p.add_argument("--rig", choices=RIG_CHOICES, default="auto",
+                   help="where the nodes run: composed (the four in one process, lockstep only), processes (one "
+                   "process per node), auto (composed unless realtime or a fault signals a node; default)")
     p.add_argument("--force", action="store_true", help="replace a non-empty --out directory")
     p.add_argument("--startup-timeout", type=float, default=CampaignOptions.startup_timeout, metavar="S",
                    help="wall time allowed for the rig to come up (s, default %(default)g)")
@@ -951,8 +947,7 @@ def main(argv: Sequence[str] | None = None, *, prog: str = "ehb-hil campaign") -
             value = getattr(args, name)
             if not (math.isfinite(value) and value > 0):
                 raise CampaignError(f"--{name.replace('_', '-')}: expected a number of seconds > 0, got {value:g}")
-        if args.jobs < 1:
-            raise CampaignError(f"--jobs: expected an integer >= 1, got {args.jobs}")
+        jobs = parse_jobs(args.jobs)
         scenario = load_scenario(args.scenario)
         tests = resolve_tests(scenario, args.tests)
         if args.list:
@@ -960,15 +955,19 @@ def main(argv: Sequence[str] | None = None, *, prog: str = "ehb-hil campaign") -
                 print(f"{test.name:<24}{test.title}")
             return EXIT_OK
         mode = args.mode or scenario.mode
+        if args.rig == COMPOSED and mode == "realtime":
+            raise CampaignError("--rig composed: lockstep only (realtime keeps one process per node); "
+                                "use --rig processes or auto")
         configs = configure_tests(scenario, tests, args.config, mode)
         out = prepare_out_dir(Path(args.out) if args.out else default_out_dir(scenario.name), force=args.force)
     except CampaignError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     options = CampaignOptions(startup_timeout=args.startup_timeout, stall_timeout=args.stall_timeout,
-                              jobs=args.jobs, live=False if args.quiet else None)
+                              jobs=jobs, live=False if args.quiet else None, rig=args.rig)
     progress = Progress(live=options.live)
-    progress.line(f"campaign {scenario.name}: {len(tests)} test(s), {mode}, output {out}")
+    progress.line(f"campaign {scenario.name}: {len(tests)} test(s), {mode}, rig {args.rig}, "
+                  f"{campaign_jobs(options, mode, len(tests))} at once, output {out}")
     try:
         summary = run_campaign(scenario, tests, configs, out, mode=mode, options=options, progress=progress,
                                config_files=args.config)

@@ -7,6 +7,7 @@ float64 sequence with 4 junk bytes that strict bag readers reject (docs/developm
 
 from __future__ import annotations
 
+import gc
 import importlib
 import math
 import sys
@@ -37,7 +38,7 @@ __all__ = [
     "TOPIC_REFERENCE", "TOPIC_HALL", "TOPIC_PUSH_ROD", "TOPIC_COMMAND", "TOPIC_TRUTH", "TOPIC_CONTROLLER_STATE",
     "TOPIC_DIAGNOSTICS", "TOPIC_CLOCK", "RIG_QOS", "NAN",
     "stamp_from_ns", "stamp_to_ns", "ns_from_seconds", "joint_state", "diagnostic_status",
-    "declare_schema_parameters", "run_node", "StartupError", "RawPublisher", "TOPIC_RECORDER_WRITTEN",
+    "declare_schema_parameters", "run_node", "run_nodes", "StartupError", "RawPublisher", "TOPIC_RECORDER_WRITTEN",
     "cdr_template", "joint_state_template", "node_clock_reader", "message_class",
 ]
 
@@ -318,11 +319,22 @@ def _reason(exc: InvalidParameterValueException, name: str) -> str:
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None, prog: str) -> int:
     """Create the node, spin it on an EventsExecutor until SIGINT/SIGTERM, then shut down cleanly.
 
+    One node of :func:`run_nodes` (see there).
+    """
+    return run_nodes([factory], args, prog)
+
+
+def run_nodes(factories: Sequence[Callable[[], Node]], args: Sequence[str] | None, prog: str) -> int:
+    """Create the nodes in order, spin them on one EventsExecutor until SIGINT/SIGTERM, then shut down cleanly.
+
     rclpy's own signal handling shuts the context down from its handler thread, after which
     ``EventsExecutor.spin()`` (rclpy 7.1.6) neither returns nor idles, and a publish in flight
     raises. So the signals only set a flag here; the executor spins in short slices until it is set,
-    and the node's ``close()`` (final summary) runs while the context is still valid. A
-    :class:`StartupError` or :class:`ParamError` ends with one line on stderr and exit status 2.
+    and each node's ``close()`` (final summary; the recorder's drain and bag close) runs while the
+    context is still valid, in the reverse order of ``factories`` (a recorder created first closes
+    last, when the others have published everything). A :class:`StartupError` or
+    :class:`ParamError` ends with one line on stderr and exit status 2 (the nodes created before are
+    destroyed).
 
     A slice is ``spin_until_future_complete`` on a future that never completes, i.e. every event
     of 0.1 s in one call into the executor: ``spin_once`` returns after each single event, and its
@@ -336,37 +348,51 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None, prog: str)
     from rclpy.signals import SignalHandlerOptions
     from rclpy.task import Future
 
-    stop = {"signal": None}
+    stop: dict[str, Any] = {"signal": None, "slice": None}
 
     def request_stop(signum, _frame):
         stop["signal"] = signum
+        # End the current slice now: a self-sustaining lockstep (a composed rig at full speed) never
+        # leaves the executor idle, and the slice's timeout alone would not end it.
+        current = stop["slice"]
+        if current is not None and not current.done():
+            current.set_result(None)
 
     previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     context = rclpy.get_default_context()
-    node = None
+    nodes: list[Node] = []
     try:
         try:
-            node = factory()
+            for factory in factories:
+                nodes.append(factory())
         except (StartupError, ParamError) as exc:
             print(f"{prog}: error: {exc}", file=sys.stderr)
             return EXIT_USAGE
         executor = EventsExecutor()
-        executor.add_node(node)
+        for node in nodes:
+            executor.add_node(node)
+        # Everything built so far (rclpy, numpy, the nodes) lives as long as the process: out of the
+        # cyclic collector's reach, a collection scans only what the run allocates. It cut the CPU
+        # per lockstep step by 10-15 % and takes the long pauses of full collections out of a
+        # realtime loop.
+        gc.collect()
+        gc.freeze()
         while stop["signal"] is None and context.ok():
             try:
                 # A new future each slice: rclpy 7.1 never removes the done callback it adds.
-                executor.spin_until_future_complete(Future(), timeout_sec=0.1)
+                stop["slice"] = Future()
+                executor.spin_until_future_complete(stop["slice"], timeout_sec=0.1)
             except (KeyboardInterrupt, ExternalShutdownException):
                 break
         return 0
     finally:
-        if node is not None:
+        for node in reversed(nodes):
             close = getattr(node, "close", None)
             if close is not None:
                 close()
+        for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-

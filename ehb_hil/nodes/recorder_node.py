@@ -108,8 +108,8 @@ class RecorderNode(RecorderLogic, Node):
         ``output`` is missing or exists (without ``force``), or a parameter is bad.
     """
 
-    def __init__(self) -> None:
-        super().__init__(RECORDER_NODE)
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(RECORDER_NODE, **kwargs)
         try:
             output, topics, force, flush_period = self._declare_parameters()
         except (InvalidParameterTypeException, InvalidParameterValueException, ParameterException) as exc:
