@@ -2,8 +2,11 @@
 
 * :func:`pingpong_benchmark`: the round trip of one stamped message between two processes, the
   transport's own limit.
-* :func:`lockstep_benchmark`: plant, controller and reference in lockstep; steps per wall second,
+* :func:`lockstep_benchmark`: plant, controller and reference in lockstep, in three processes and
+  composed in one (``ehb-hil rig``), in alternating rounds; steps per wall second and CPU per step,
   against the bound 1 / median round trip measured in the same call.
+* :func:`recorder_benchmark`: one whole lockstep test with the recorder on each rig: CPU per step of
+  every process.
 * :func:`realtime_benchmark`: the three nodes at 1 kHz on the wall clock; late controller cycles,
   sensor-to-actuation latency, CPU per node.
 
