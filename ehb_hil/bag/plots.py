@@ -43,7 +43,12 @@ def figure_grid(rows: int, cols: int = 1, *, size: tuple[float, float] = (9.0, 7
     height = size[1]
     fig.subplots_adjust(left=0.09 if cols == 1 else 0.06, right=0.98, bottom=0.5 / height + 0.02,
                         top=1.0 - 0.55 / height, hspace=0.45 if cols == 1 else 0.6, wspace=0.3)
-    axes = fig.subplots(rows, cols, sharex=True, squeeze=False)
+    # Titles at a fixed height (the axes' top; auto-positioning measures every axis's tick labels at
+    # each draw to dodge labels these figures never put on top): the same pixels, a quarter less time.
+    from matplotlib import rc_context
+
+    with rc_context({"axes.titley": 1.0}):
+        axes = fig.subplots(rows, cols, sharex=True, squeeze=False)
     return fig, axes
 
 

@@ -337,6 +337,9 @@ def realtime_benchmark(seconds: float = 5.0, *, rate: float = 1000.0, run_dir: P
                        quiet: bool = False) -> dict[str, Any]:
     """The three nodes on the wall clock at ``rate``: late controller cycles, latency, CPU per node.
 
+    The nodes run in three processes at SCHED_FIFO priority where that is allowed, as a realtime
+    campaign test runs them (:func:`~ehb_hil.campaign.layout.realtime_prefix`).
+
     After the controller reports 'controlling' (start-up excluded), ``seconds`` of wall time are
     measured between two of its reports: the cycles and the cycles later than 1.5 periods
     (``overruns``) from the difference of its counters, the median sensor-to-actuation latency (the
@@ -359,17 +362,22 @@ def realtime_benchmark(seconds: float = 5.0, *, rate: float = 1000.0, run_dir: P
     dict
         ``cycles``, ``expected_cycles``, ``late_fraction``, ``latency_median_s``, ``latency_p99_s`` (max of
         the per-report p99), ``period_error_p99_s``, ``cpu`` (node -> cores used), ``wall_s``,
-        ``target_late_fraction``, ``target_latency_s``, ``meets_targets`` (1.0 or 0.0).
+        ``target_late_fraction``, ``target_latency_s``, ``meets_targets`` (1.0 or 0.0), ``priority`` (the
+        SCHED_FIFO priority, None at normal priority).
     """
     from diagnostic_msgs.msg import DiagnosticArray
 
     from ehb_hil.campaign.probe import ProbeTopic
     from ehb_hil.nodes.common import TOPIC_DIAGNOSTICS
 
+    from ehb_hil.campaign.layout import REALTIME_PRIORITY, realtime_prefix
+
     params = {"clock_mode": "realtime"}
-    specs = [NodeSpec("plant", parameters={**params, "sample_rate": rate}),
-             NodeSpec("reference", parameters={**params, "publish_rate": rate}),
-             NodeSpec("controller", parameters={**params, "control_rate": rate, "diagnostics_period": 1.0})]
+    # At SCHED_FIFO priority where allowed, as the campaign starts realtime nodes: the figure is the rig's.
+    prefix = realtime_prefix()
+    specs = [NodeSpec(name, command=prefix + node_command(name), parameters={**params, **extra}) for name, extra in (
+        ("plant", {"sample_rate": rate}), ("reference", {"publish_rate": rate}),
+        ("controller", {"control_rate": rate, "diagnostics_period": 1.0}))]
     with ExitStack() as stack:
         directory = _run_dir(run_dir, stack, "ehb_hil_bench_realtime_")
         # The probe first: it must hear the controller's reports from the start.
@@ -414,9 +422,12 @@ def realtime_benchmark(seconds: float = 5.0, *, rate: float = 1000.0, run_dir: P
               "latency_median_s": latency, "latency_p99_s": max(p99s) if p99s else math.nan,
               "period_error_p99_s": max(period_p99) if period_p99 else math.nan, "cpu": cpu, "wall_s": wall,
               "target_late_fraction": REALTIME_TARGET_LATE_FRACTION,
-              "target_latency_s": REALTIME_TARGET_MEDIAN_LATENCY_S, "meets_targets": float(meets)}
+              "target_latency_s": REALTIME_TARGET_MEDIAN_LATENCY_S, "meets_targets": float(meets),
+              "priority": REALTIME_PRIORITY if prefix else None}
     if not quiet:
-        print(f"realtime at {rate:g} Hz, plant + controller (ftac) + reference, {wall:.2f} s wall")
+        where = f"SCHED_FIFO priority {REALTIME_PRIORITY}" if prefix else "normal priority (SCHED_FIFO not allowed here)"
+        print(f"realtime at {rate:g} Hz, plant + controller (ftac) + reference, 3 processes at {where}, "
+              f"{wall:.2f} s wall")
         print(f"  {'figure':<40}{'value':>10}{'target':>10}")
         print(f"  {'controller cycles (of expected)':<40}{cycles:>10.0f}{wall * rate:>10.0f}")
         print(f"  {'cycles later than 1.5 periods':<40}{late_fraction:>10.2%}{REALTIME_TARGET_LATE_FRACTION:>10.0%}")

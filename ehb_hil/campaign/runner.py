@@ -296,8 +296,12 @@ def _thresholds(test: ScenarioTest, mode: str) -> Any:
     return test.thresholds
 
 
-def _score_test(test: ScenarioTest, bag: Path, bands: Sequence[float], mode: str) -> dict[str, Any]:
-    """Score a test's bag here (a fraction of a second); its figures are drawn by :class:`FigureWorker`."""
+def _score_test(test: ScenarioTest, bag: Path, bands: Sequence[float], mode: str) -> tuple[dict[str, Any], Any]:
+    """Score a test's bag here (a fraction of a second); its figures are drawn by :class:`FigureWorker`.
+
+    Returns the entry's score fields and the bag's :class:`~ehb_hil.bag.reader.RunData` (None if
+    it cannot be read), which the figure worker then draws without reading the bag again.
+    """
     from ehb_hil.bag import BagError
     from ehb_hil.bag.reader import read_run
     from ehb_hil.bag.score import score_run
@@ -306,12 +310,14 @@ def _score_test(test: ScenarioTest, bag: Path, bands: Sequence[float], mode: str
         data = read_run(bag)
         score = score_run(data, thresholds=_thresholds(test, mode))
     except BagError as exc:
-        return {"score": None, "score_error": str(exc)}
-    return {"score": score, "figures": _settling_figures(data, score, bands)}
+        return {"score": None, "score_error": str(exc)}, None
+    return {"score": score, "figures": _settling_figures(data, score, bands)}, data
 
 
-def draw_test_figures(bag: str, test_dir: str, score: Mapping[str, Any]) -> dict[str, str]:
+def draw_test_figures(bag: Any, test_dir: str, score: Mapping[str, Any]) -> dict[str, str]:
     """A test's figures and its report.md from its score (run in the figure worker process).
+
+    ``bag`` is the bag directory or the :class:`~ehb_hil.bag.reader.RunData` already read from it.
 
     Returns
     -------
@@ -322,7 +328,7 @@ def draw_test_figures(bag: str, test_dir: str, score: Mapping[str, Any]) -> dict
     from ehb_hil.bag.reader import read_run
     from ehb_hil.bag.report import write_report
 
-    data = read_run(bag)
+    data = read_run(bag) if isinstance(bag, (str, Path)) else bag
     figures = {k: str(v) for k, v in run_figures(data, Path(test_dir) / "figures", score=score).items()}
     write_report(score, Path(test_dir) / "report.md", figures=figures)
     return figures
@@ -410,6 +416,7 @@ class _TestRun:
         self.codes: dict[str, int] = {}
         self.rig: Rig | None = None
         self.probe: Any = None
+        self.data: Any = None  # the bag as read for the score (RunData), for the figures
 
     def run(self) -> dict[str, Any]:
         """The steps in order; the nodes are stopped whatever happens once they are started."""
@@ -608,7 +615,8 @@ class _TestRun:
         entry, timing, watch = self.entry, self.timing, self.watch
         score_start = time.monotonic()
         if self.bag.is_dir():
-            entry.update(_score_test(self.test, self.bag, self.bands, self.mode))
+            fields, self.data = _score_test(self.test, self.bag, self.bands, self.mode)
+            entry.update(fields)
         else:
             entry["score_error"] = "no bag was written"
         timing["score_s"] = time.monotonic() - score_start
@@ -802,12 +810,14 @@ def run_campaign(scenario: Scenario, tests: Sequence[ScenarioTest], configs: Map
 
     def one(index: int, test: ScenarioTest) -> None:
         progress.line(f"[{index}/{len(tests)}] {test.name}: start — {test.title}")
-        entry = run_test(test, configs[test.name], out / test.name, mode=mode, options=options,
-                         progress=progress, abort=abort, settling_bands=bands)
+        run = _TestRun(test, configs[test.name], out / test.name, mode=mode, options=options,
+                       progress=progress, abort=abort, settling_bands=bands)
+        entry = run.run()
         with lock:
             results[test.name] = entry
             if entry.get("score") is not None:
-                figures[test.name] = worker.submit(draw_test_figures, entry["bag"], str(out / test.name),
+                # The bag as the score read it: the worker draws without reading it a second time.
+                figures[test.name] = worker.submit(draw_test_figures, run.data, str(out / test.name),
                                                    entry["score"])
             snapshot("running")
         progress.line(_end_line(index, len(tests), entry))

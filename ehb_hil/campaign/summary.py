@@ -66,6 +66,7 @@ def render_report(summary: Mapping[str, Any], base: Path) -> str:
     lines = [f"# Campaign {summary['scenario']}: {'PASS' if summary['passed'] else 'FAIL'}", "",
              summary.get("description") or "", "",
              f"- {passed}/{len(summary['tests_selected'])} tests passed; clock mode {summary['mode']}; "
+             f"rig {summary.get('rig_requested', 'processes')}, {summary.get('jobs', 1)} test(s) at once; "
              f"started {summary['started']}",
              f"- wall time {_cell(summary['wall_s'])} s for {_cell(summary['simulated_s'])} s simulated "
              f"(real-time factor {_cell(summary.get('real_time_factor'))}, start-up included)",
@@ -105,18 +106,18 @@ def render_report(summary: Mapping[str, Any], base: Path) -> str:
     timing_rows = [t for t in tests if t.get("timing")]
     if timing_rows:
         lines += ["", "## Timing", "",
-                  "| test | start-up (s) | run (s wall) | simulated (s) | plant steps/s min / median / max "
-                  "| CPU plant / controller / reference / recorder (s) | domain |",
-                  "|---|---|---|---|---|---|---|"]
+                  "| test | rig | start-up (s) | run (s wall) | simulated (s) | plant steps/s min / median / max "
+                  "| CPU per process (s) | domain |",
+                  "|---|---|---|---|---|---|---|---|"]
         for test in timing_rows:
             timing = test["timing"]
             rates = timing.get("plant_steps_per_s") or {}
             cpu = timing.get("cpu_s") or {}
             lines.append(
-                f"| {test['name']} | {_cell(timing.get('startup_s'), 3)} | {_cell(timing.get('run_wall_s'), 3)} | "
-                f"{_cell(timing.get('simulated_s'), 4)} | "
+                f"| {test['name']} | {test.get('rig', 'processes')} | {_cell(timing.get('startup_s'), 3)} | "
+                f"{_cell(timing.get('run_wall_s'), 3)} | {_cell(timing.get('simulated_s'), 4)} | "
                 f"{' / '.join(_cell(rates.get(k), 4) for k in ('min', 'median', 'max')) if rates else ''} | "
-                f"{' / '.join(_cell(cpu.get(n), 3) for n in ('plant', 'controller', 'reference', 'recorder'))} | "
+                f"{', '.join(f'{n} {_cell(c, 3)}' for n, c in cpu.items())} | "
                 f"{test.get('domain_id', '')} |")
     comparisons = summary.get("comparisons") or []
     if comparisons:
