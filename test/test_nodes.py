@@ -480,3 +480,40 @@ def test_every_node_exits_within_2_s_of_the_signal(tmp_path: Path, domain: int, 
     assert rig.exit_codes == {"plant": 0, "reference": 0, "controller": 0}, rig.describe()
     slow = {n: t for n, t in times.items() if t > SIGNAL_BOUND}
     assert not slow, f"nodes slower than {SIGNAL_BOUND} s to exit: {slow}\n{rig.describe()}"
+
+
+def test_a_composed_rig_at_full_speed_exits_within_2_s_of_sigint(tmp_path: Path, domain: int) -> None:
+    # The three nodes in one process answer each other without a pause: the executor is never idle,
+    # and a signal must still end its spin (and close the nodes) within the bound.
+    with probe_context(domain) as context:
+        probe = Probe(context, {TOPIC_TRUTH: (JointState, True)})
+        try:
+            rig = Rig([NodeSpec("rig", command=node_command("rig") + ["reference", "controller", "plant"])],
+                      run_dir=tmp_path, domain_id=domain, stop_timeout=5.0, raise_on_hang=False)
+            with rig:
+                probe.spin_until(lambda: len(probe.messages[TOPIC_TRUTH]) > 500, GRAPH_TIMEOUT,
+                                 "500 truth samples of the composed rig", rig)
+        finally:
+            probe.close()
+    log = rig["rig"].tail(20)
+    assert rig.exit_codes == {"rig": 0}, rig.describe()
+    assert rig["rig"].stop_seconds <= SIGNAL_BOUND, f"{rig['rig'].stop_seconds:.2f} s\n{log}"
+    # Each node closed in the stop order, with its own summary line.
+    closing = [name for line in log.splitlines() for name in ("reference", "controller", "plant")
+               if f"[{name}]" in line and ("summary" in line or "samples published" in line or "running:" in line)]
+    assert closing == ["reference", "controller", "plant"], log
+
+
+def test_a_composed_rig_with_a_bad_parameter_exits_2_with_one_line(tmp_path: Path, domain: int) -> None:
+    params = tmp_path / "rig.yaml"
+    params.write_text("plant:\n  ros__parameters:\n    J_l: -1.0\n")
+    env = ros_environment(domain, tmp_path / "ros_log")
+    process = NodeProcess("rig", node_command("rig") + ["reference", "controller", "plant"]
+                          + ros_arguments(params_files=[params]), env, tmp_path).start()
+    try:
+        assert process.wait(timeout=30.0) == 2, process.tail(20)
+    finally:
+        process.stop(signal.SIGKILL, 1.0)
+    lines = [line for line in process.stderr_path.read_text().splitlines()
+             if line.strip() and not FAST_DDS_LOG.match(line) and not line.startswith("[INFO]")]
+    assert len(lines) == 1 and "plant.J_l" in lines[0], lines

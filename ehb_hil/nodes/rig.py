@@ -13,9 +13,10 @@ Parameters come from params files keyed by node name (``plant:``, ``controller:`
 process of its own. A ``-p name:=value`` on this command line would apply to every node, so per-node
 values belong in a params file.
 
-The nodes are created in a fixed order (recorder first, so that its subscriptions exist when the
-others start publishing; the plant last) and closed in the reverse order on SIGINT/SIGTERM: reference,
-controller, plant, then the recorder, which drains what is still queued and closes the bag.
+The nodes are created in a fixed order (the recorder first, so that its subscriptions exist when the
+others start publishing; the plant starts stepping only once the graph is up, whatever the order) and
+closed in the reverse order on SIGINT/SIGTERM: reference, controller, plant (each logs its summary),
+then the recorder, which drains what is still queued and closes the bag.
 """
 
 from __future__ import annotations
@@ -29,12 +30,12 @@ from ehb_hil.topics import RECORDER_NODE
 
 __all__ = ["COMPOSABLE_NODES", "main"]
 
-#: The nodes a rig process can hold, in creation order: name -> "module:class".
+#: The nodes a rig process can hold, in creation order (closed in the reverse): name -> "module:class".
 COMPOSABLE_NODES: dict[str, str] = {
     RECORDER_NODE: "ehb_hil.nodes.recorder_node:RecorderNode",
-    "reference": "ehb_hil.nodes.reference_node:ReferenceNode",
-    "controller": "ehb_hil.nodes.controller_node:ControllerNode",
     "plant": "ehb_hil.nodes.plant_node:PlantNode",
+    "controller": "ehb_hil.nodes.controller_node:ControllerNode",
+    "reference": "ehb_hil.nodes.reference_node:ReferenceNode",
 }
 _PROG = "ehb-hil rig"
 
