@@ -28,7 +28,7 @@ from trajectory_msgs.msg import JointTrajectory
 from ehb_hil.nodes.common import (
     TOPIC_COMMAND, TOPIC_DIAGNOSTICS, TOPIC_PUSH_ROD, TOPIC_REFERENCE, TOPIC_TRUTH, ns_from_seconds, stamp_to_ns,
 )
-from ehb_hil.campaign.runner import realtime_prefix
+from ehb_hil.campaign.layout import realtime_prefix
 from ehb_hil.wire import header_stamp_ns
 from ehb_hil.campaign.processes import (
     DomainUnavailable, NodeProcess, NodeSpec, Rig, node_command, probe_context, reserve_domain_id, ros_arguments,

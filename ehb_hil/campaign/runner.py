@@ -44,8 +44,8 @@ import yaml
 
 from ehb_hil.campaign import CampaignError
 from ehb_hil.campaign.claims import SETTLING_TIME, evaluate_claims, settling_key
-from ehb_hil.campaign.layout import (COMPOSED, REALTIME_PRIORITY, RIG_CHOICES, RIG_NODES, STOP_ORDER, Layout,
-                                     layout_for, realtime_prefix, realtime_priority_available)
+from ehb_hil.campaign.layout import (COMPOSED, REALTIME_PRIORITY, RIG_CHOICES, RIG_NODES, Layout, layout_for,
+                                     realtime_priority_available)
 from ehb_hil.campaign.processes import NodeSpec, Rig, probe_context, process_cpu_seconds, reserve_domain_id
 from ehb_hil.campaign.scenario import (Scenario, ScenarioTest, configure_tests, load_scenario, resolve_tests,
                                        run_duration)
