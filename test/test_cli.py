@@ -45,6 +45,7 @@ def test_simulate_table_and_config_override(tmp_path):
     (["simulate", "--set", "nonsense"], "NODE.PARAMETER=VALUE"),
     (["simulate", "--config", "/nonexistent/rig.yaml"], "/nonexistent/rig.yaml"),
     (["bench", "--repeat", "0"], "--repeat"),
+    (["bench", "--lockstep", "--rounds", "0"], "--rounds"),
     (["rig", "plant", "nosuch"], "unknown node 'nosuch'"),
     (["rig", "--ros-args"], "no node named"),
 ])

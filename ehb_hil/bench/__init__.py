@@ -53,6 +53,8 @@ def _parser(prog: str = "ehb-hil bench") -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, default=None,
                    help="length of the lockstep (default 2 s) and realtime (default 5 s) runs")
     p.add_argument("--repeat", type=int, default=3, help="offline: runs per figure; the best is reported (default 3)")
+    p.add_argument("--rounds", type=int, default=3, help="--lockstep: turns of each rig; the medians are reported "
+                   "(default 3)")
     return p
 
 
@@ -63,6 +65,8 @@ def _bench(args: argparse.Namespace) -> int:
         raise BenchUsageError(f"--seconds must be > 0, got {args.seconds}")
     seconds = {} if args.seconds is None else {"seconds": args.seconds}
     rigs = ("processes", "composed") if args.rig == "both" else (args.rig,)
+    if args.rounds < 1:
+        raise BenchUsageError(f"--rounds must be ≥ 1, got {args.rounds}")
     if args.sweep_runs < 1:
         raise BenchUsageError(f"--sweep-runs must be ≥ 1, got {args.sweep_runs}")
     if args.offline or not (args.lockstep or args.realtime or args.bags or args.recorder
@@ -86,7 +90,7 @@ def _bench(args: argparse.Namespace) -> int:
         from ehb_hil.bench.ros import lockstep_benchmark, realtime_benchmark
 
         if args.lockstep:
-            lockstep_benchmark(rigs=rigs, **seconds)
+            lockstep_benchmark(rigs=rigs, rounds=args.rounds, **seconds)
         if args.realtime:
             realtime_benchmark(**seconds)
     if args.faults is not None:
