@@ -197,7 +197,9 @@ def main(argv: Sequence[str] | None = None) -> int:
              + "\n".join(f"  {n:<16}{COMMANDS[n][0]('').description.split('.')[0]}" for n in COMMANDS)
              + "\n" + "\n".join(f"  {n:<16}{TOOLS[n][2]}" for n in TOOLS)
              + "\n  bag repair      rebuild a readable bag and metadata.yaml from what a killed recorder left"
-             + "\n" + "\n".join(f"  {n:<16}the {n} node (ROS 2; arguments: --ros-args ...)" for n in NODES))
+             + "\n" + "\n".join(f"  {n:<16}" + ("several of the nodes in one process (ROS 2; arguments: NODE ... "
+                                                   "--ros-args ...)" if n == "rig" else
+                                                   f"the {n} node (ROS 2; arguments: --ros-args ...)") for n in NODES))
     if argv and argv[0] in ("-h", "--help"):
         print(usage)
         return 0

@@ -25,6 +25,7 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Any, Callable
 
+from ehb_hil.campaign.layout import STOP_ORDER, composed_spec
 from ehb_hil.campaign.processes import (
     NodeSpec, Rig, module_command, node_command, probe_context, process_cpu_seconds, reserve_domain_id,
 )
@@ -164,18 +165,24 @@ def _wait(probe: Any, condition: Callable[[], bool], timeout: float, what: str, 
 # --------------------------------------------------------------------------- lockstep
 #: The rigs ``--rig`` measures: each node in a process of its own, or the nodes composed in one process.
 RIGS = ("processes", "composed")
-_RIG_NODE_ORDER = ("reference", "controller", "plant")  # the composed process's node list (stop order)
+_RIG_NODE_ORDER = tuple(name for name in STOP_ORDER if name != "recorder")
 
 
 def _rig_specs(rig: str, parameters: dict[str, dict[str, Any]], directory: Path) -> list[NodeSpec]:
     """The processes of ``rig`` with each node's ``parameters`` (a composed rig reads them from a params file)."""
     if rig == "processes":
         return [NodeSpec(name, parameters=parameters.get(name, {})) for name in parameters]
-    import yaml
+    return [composed_spec(parameters, directory / "rig.yaml", command=node_command("rig"))]
 
-    params = directory / "rig.yaml"
-    params.write_text(yaml.safe_dump({name: {"ros__parameters": values} for name, values in parameters.items()}))
-    return [NodeSpec("rig", command=node_command("rig") + list(parameters), params_files=[params])]
+
+def _rig_label(rig: str, processes: int) -> str:
+    return f"{processes} processes" if rig == "processes" else "composed (1 process)"
+
+
+def _cpu_text(run: dict[str, Any]) -> str:
+    """A run's CPU per step of each process, and the total (µs)."""
+    cpu = ", ".join(f"{name} {us:.0f}" for name, us in run["us_per_step"].items())
+    return f"{cpu} (total {run['us_per_step_total']:.0f})"
 
 
 def _cpu_per_step(rig: Rig, cpu0: dict[str, float | None], steps: float) -> dict[str, float]:
@@ -318,10 +325,8 @@ def _print_lockstep(result: dict[str, Any], runs: dict[str, dict[str, Any]], pin
           f"{result['bound_steps_per_s']:,.0f} steps/s")
     print(f"  {'rig (median of the rounds)':<28}{'steps/s':>10}{'(plant)':>10}{'of bound':>10}   CPU per step, µs")
     for rig, run in runs.items():
-        label = "3 processes" if rig == "processes" else "composed (1 process)"
-        cpu = ", ".join(f"{name} {us:.0f}" for name, us in run["us_per_step"].items())
-        print(f"  {label:<28}{run['steps_per_s']:>10,.0f}{run['plant_steps_per_s']:>10,.0f}"
-              f"{run['fraction_of_bound']:>10.0%}   {cpu} (total {run['us_per_step_total']:.0f})")
+        print(f"  {_rig_label(rig, 3):<28}{run['steps_per_s']:>10,.0f}{run['plant_steps_per_s']:>10,.0f}"
+              f"{run['fraction_of_bound']:>10.0%}   {_cpu_text(run)}")
     if "processes" in runs:
         print(f"  3 processes: {result['fraction_of_bound']:.0%} of the bound (target "
               f"≥ {LOCKSTEP_TARGET_BOUND_FRACTION:.0%})")
@@ -535,10 +540,7 @@ def recorder_benchmark(duration: float = 3.0 * math.pi + 0.25, *, rigs: tuple[st
               f"{round(duration * _sample_rate())} steps)")
         print(f"  {'rig':<28}{'steps/s':>10}{'messages':>10}   CPU per step, µs (all threads)")
         for rig, run in result.items():
-            label = "4 processes" if rig == "processes" else "composed (1 process)"
-            cpu = ", ".join(f"{name} {us:.0f}" for name, us in run["us_per_step"].items())
-            print(f"  {label:<28}{run['steps_per_s']:>10,.0f}{run['messages']:>10}   {cpu} "
-                  f"(total {run['us_per_step_total']:.0f})")
+            print(f"  {_rig_label(rig, 4):<28}{run['steps_per_s']:>10,.0f}{run['messages']:>10}   {_cpu_text(run)}")
         if len(result) == 2:
             print(f"  composed / processes: ×{result['composed']['steps_per_s'] / result['processes']['steps_per_s']:.2f}"
                   f" steps/s, ×{result['composed']['us_per_step_total'] / result['processes']['us_per_step_total']:.2f}"

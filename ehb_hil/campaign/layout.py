@@ -31,7 +31,7 @@ from ehb_hil.campaign.processes import NodeSpec
 from ehb_hil.campaign.scenario import ScenarioTest, run_duration
 
 __all__ = ["RIG_CHOICES", "COMPOSED", "PROCESSES", "STOP_ORDER", "RIG_NODES", "RIG_PROCESS", "Layout",
-           "choose_rig", "layout_for", "REALTIME_PRIORITY", "realtime_priority_available", "realtime_prefix"]
+           "choose_rig", "composed_spec", "layout_for", "REALTIME_PRIORITY", "realtime_priority_available", "realtime_prefix"]
 
 COMPOSED, PROCESSES = "composed", "processes"
 #: The values of ``--rig``.
@@ -139,6 +139,29 @@ def _node_parameters(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]]
     }
 
 
+def composed_spec(per_node: Mapping[str, Mapping[str, Any]], params: Path, *, command: Sequence[str],
+                  params_files: Sequence[Path] = (), comment: str = "") -> NodeSpec:
+    """The composed process of the nodes of ``per_node``, their settings written to the params file ``params``.
+
+    Parameters
+    ----------
+    per_node : mapping
+        Node name -> its parameters (keyed by node name in ``params``, as every params file is); the
+        nodes, in stop order.
+    params : path
+        The params file to write.
+    command : sequence of str
+        The ``rig`` command before its node names (``ehb-hil rig``).
+    params_files : sequence of path
+        Params files read before ``params`` (whose values then win).
+    comment : str
+        A first line for the file.
+    """
+    document = {node: {"ros__parameters": dict(values)} for node, values in per_node.items()}
+    params.write_text((f"# {comment}\n" if comment else "") + yaml.safe_dump(document, sort_keys=False))
+    return NodeSpec(RIG_PROCESS, command=[*command, *per_node], params_files=[*params_files, params])
+
+
 def layout_for(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], params: Path, bag: Path, *,
                 mode: str, rig: str, executable: Sequence[str]) -> Layout:
     """The processes of ``test`` on the ``rig`` :func:`choose_rig` picks (a composed one writes ``rig.yaml``).
@@ -156,11 +179,9 @@ def layout_for(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], para
     chosen, reason = choose_rig(rig, mode, test)
     per_node = _node_parameters(test, config, bag, mode)
     if chosen == COMPOSED:
-        overrides = params.with_name("rig.yaml")
-        overrides.write_text("# Written by ehb-hil campaign: what the campaign sets on each node of the composed rig.\n"
-                             + yaml.safe_dump({node: {"ros__parameters": values} for node, values in per_node.items()},
-                                              sort_keys=False))
-        spec = NodeSpec(RIG_PROCESS, command=[*executable, "rig", *STOP_ORDER], params_files=[params, overrides])
+        spec = composed_spec({node: per_node[node] for node in STOP_ORDER}, params.with_name("rig.yaml"),
+                             command=[*executable, "rig"], params_files=[params],
+                             comment="Written by ehb-hil campaign: what the campaign sets on each node of the composed rig.")
         return Layout(COMPOSED, reason, (spec,), {node: RIG_PROCESS for node in STOP_ORDER})
     exe = list(executable)
     if mode != "lockstep":

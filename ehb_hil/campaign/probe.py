@@ -10,7 +10,7 @@ handed to a callback ``callback(receipt time, message)`` (:class:`ProbeTopic`). 
 ``time.monotonic()``.
 
 This module imports rclpy: import it where a ROS context is about to be used (the runner does so
-inside :func:`~ehb_hil.campaign.runner.run_test`), not at the top of a planning module.
+inside :class:`~ehb_hil.campaign.runner._TestRun`), not at the top of a planning module.
 """
 
 from __future__ import annotations

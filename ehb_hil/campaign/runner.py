@@ -7,13 +7,15 @@ Plain Python orchestration, no launch files. For each test:
 2. a ROS domain id is reserved for the test (:func:`~ehb_hil.campaign.processes.reserve_domain_id`: an
    ``flock`` per id, so concurrent campaigns never share one), with localhost discovery and
    ``ROS_LOG_DIR`` in ``<test>/logs``;
-3. ``reference``, ``controller``, ``plant`` and ``recorder`` start as separate processes through the
-   installed ``ehb-hil`` executable. A probe node in this process (:mod:`ehb_hil.campaign.probe`)
+3. ``reference``, ``controller``, ``plant`` and ``recorder`` start through the installed ``ehb-hil``
+   executable, composed in one ``rig`` process or one process each (:mod:`ehb_hil.campaign.layout`,
+   ``--rig``). A probe node in this process (:mod:`ehb_hil.campaign.probe`)
    listens to ``/diagnostics`` (and ``/clock`` for faults timed in simulated time):
    the plant reports ``running`` once every node has discovered every other (the plant's start
    gate, with ``wait_for_recorder``), then its simulated time, then ``complete``. No fixed sleeps;
 4. the nodes are stopped in order (reference, controller, plant, then the recorder with SIGINT,
-   waiting for it to close the bag); a bag left by a killed recorder is repaired;
+   waiting for it to close the bag; a composed rig closes its nodes in that order on one SIGINT); a
+   bag left by a killed recorder is repaired;
 5. the bag is scored (:func:`~ehb_hil.bag.score.score_run`), its figures and report written.
 
 A node that exits or stops making progress fails its test with the node's name and its last log
@@ -54,7 +56,7 @@ from ehb_hil.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from ehb_hil.topics import TOPIC_CLOCK, TOPIC_DIAGNOSTICS, TOPIC_HALL, TOPIC_PUSH_ROD
 from ehb_hil.wire import Rejected, clock_from_cdr
 
-__all__ = ["CampaignOptions", "run_campaign", "run_test", "node_executable", "main", "campaign_main"]
+__all__ = ["CampaignOptions", "run_campaign", "node_executable", "main", "campaign_main"]
 
 _STATUS_PREFIX = "ehb_hil/"
 _LOG_TAIL = 12
@@ -367,25 +369,16 @@ def _warm_up() -> None:
     import matplotlib.figure  # noqa: F401
 
 
-def run_test(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], test_dir: Path, *, mode: str,
-             options: CampaignOptions, progress: Progress, abort: threading.Event | None = None,
-             settling_bands: Sequence[float] = ()) -> dict[str, Any]:
-    """Run one test on the rig and score it; the summary entry of the test.
-
-    Returns
-    -------
-    dict
-        ``name``, ``title``, ``status`` (``passed``, ``failed``), ``reason`` (why it failed, naming
-        the node), ``log_tail`` (the failing node's last lines), ``bag``, ``report``, ``score``,
-        ``figures`` (extra figures, e.g. settling times), ``timing`` (wall, start-up, run time,
-        real-time factor, plant steps per wall second, CPU per node, stop times), ``domain_id``.
-    """
-    return _TestRun(test, config, test_dir, mode=mode, options=options, progress=progress, abort=abort,
-                    settling_bands=settling_bands).run()
-
-
 class _TestRun:
-    """One test of :func:`run_test`, in steps: start, wait for the start gate, monitor, stop, score."""
+    """Run one test on the rig and score it, in steps: start, wait for the start gate, monitor, stop, score.
+
+    :meth:`run` returns the summary entry of the test: ``name``, ``title``, ``status`` (``passed``,
+    ``failed``), ``reason`` (why it failed, naming the process and its nodes), ``log_tail`` (the
+    failing process's last lines), ``bag``, ``report``, ``score``, ``figures`` (extra figures, e.g.
+    settling times), ``timing`` (wall, start-up, run time, real-time factor, plant steps per wall
+    second, CPU per process, stop times), ``domain_id``, ``rig`` and ``rig_reason``. ``data`` then
+    holds the bag as the score read it (RunData), for the figures.
+    """
 
     def __init__(self, test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], test_dir: Path, *, mode: str,
                  options: CampaignOptions, progress: Progress, abort: threading.Event | None,
