@@ -50,6 +50,10 @@ def is_wheel_build(argv: list[str]) -> bool:
 CONFIG_FILES = sorted("config/" + name for name in glob("*.yaml", root_dir=HERE / "config"))
 SCENARIO_FILES = sorted("config/scenarios/" + name for name in glob("*.yaml", root_dir=HERE / "config" / "scenarios"))
 SWEEP_FILES = sorted("config/sweeps/" + name for name in glob("*.yaml", root_dir=HERE / "config" / "sweeps"))
+# The viewer layouts (docs/viewing.md): package data for pip, share/ehb_hil/layouts for colcon.
+LAYOUT_PATTERNS = ("*.json", "*.xml")
+LAYOUT_FILES = sorted("ehb_hil/layouts/" + name for pattern in LAYOUT_PATTERNS
+                      for name in glob(pattern, root_dir=HERE / "ehb_hil" / "layouts"))
 
 console_scripts = ["ehb-hil = ehb_hil.cli:main"]
 if not is_wheel_build(sys.argv):
@@ -65,7 +69,7 @@ setup(
     # One floor everywhere: the Makefile refuses an older interpreter, and docs/development.md says so.
     python_requires=">=3.11",
     packages=find_packages(exclude=["test", "test.*"]),
-    package_data={PACKAGE_NAME: ["fastdds_profiles.xml"]},
+    package_data={PACKAGE_NAME: ["fastdds_profiles.xml", *("layouts/" + p for p in LAYOUT_PATTERNS)]},
     # What the package imports at run time and pip can install (exact pins for the dev venv are in
     # requirements.txt): numpy (core), PyYAML (params files, scenarios, run.yaml), rosbags and mcap
     # (bag write, read, repair), matplotlib (figures); numba (the compiled batch engine), pyarrow
@@ -84,6 +88,7 @@ setup(
         ("share/" + PACKAGE_NAME + "/config", CONFIG_FILES),
         ("share/" + PACKAGE_NAME + "/config/scenarios", SCENARIO_FILES),
         ("share/" + PACKAGE_NAME + "/config/sweeps", SWEEP_FILES),
+        ("share/" + PACKAGE_NAME + "/layouts", LAYOUT_FILES),
     ],
     entry_points={"console_scripts": console_scripts},
 )

@@ -146,10 +146,13 @@ TOOLS = {
                  "score and report them"),
     "score": ("ehb_hil.bag.score", "main", "score a recorded bag: metrics, timing, pass/fail, figures, report"),
     "compare": ("ehb_hil.bag.compare", "main", "overlay several bags in figures and one table"),
+    "export": ("ehb_hil.bag.export", "main", "write a bag as one table (CSV or Parquet), one row per sample"),
     "replay": ("ehb_hil.nodes.replay_node", "main", "republish a bag's topics with their recorded timing"),
     "sweep": ("ehb_hil.sweep.command", "main", "run a test under varied parameters offline (process pool or Dask): "
               "runs.parquet, summary, figures, report"),
     "bench": ("ehb_hil.bench", "main", "print speed figures (never asserted by tests)"),
+    "layouts": ("ehb_hil.layouts", "main", "print (or --copy) the Foxglove and PlotJuggler layouts that show a bag "
+                "as Fig. 15-17"),
 }
 
 

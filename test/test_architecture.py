@@ -8,7 +8,7 @@ blocks alike; relative imports are resolved against the module's package. (Dynam
 
 The layers, lowest first (:data:`LAYERS`)::
 
-    leaves       ehb_hil.errors, ehb_hil.topics, ehb_hil.cliargs (and the package root ehb_hil)
+    leaves       ehb_hil.errors, ehb_hil.topics, ehb_hil.cliargs, ehb_hil.layouts (and the package root ehb_hil)
     core         ehb_hil.core
     params       ehb_hil.params
     wire         ehb_hil.wire
@@ -67,7 +67,7 @@ ROS_MODULES = ("rclpy", "rosidl", "std_msgs", "sensor_msgs", "trajectory_msgs", 
 #: (layer, its top-level modules or packages), lowest first. ``ehb_hil`` itself (the package root) is a
 #: leaf: importing any module of ehb_hil runs it.
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("leaves", ("ehb_hil", "ehb_hil.errors", "ehb_hil.topics", "ehb_hil.cliargs")),
+    ("leaves", ("ehb_hil", "ehb_hil.errors", "ehb_hil.topics", "ehb_hil.cliargs", "ehb_hil.layouts")),
     ("core", ("ehb_hil.core",)),
     ("params", ("ehb_hil.params",)),
     ("wire", ("ehb_hil.wire",)),

@@ -22,6 +22,9 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = "ehb_hil"
+# The example controller of examples/ (a package of its own), built by the same colcon build.
+EXAMPLE = "ehb_hil_example_controller"
+EXAMPLE_EXECUTABLE = "state_feedback"
 VENV_BIN = Path(sys.executable).parent
 AMENT_MARKER = Path("share/ament_index/resource_index/packages") / PACKAGE
 MANIFEST = Path("share") / PACKAGE / "package.xml"
@@ -88,7 +91,11 @@ def test_setup_py_version_matches_package_xml():
 
 @pytest.fixture(scope="module")
 def colcon_install(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
-    """`colcon build` of the checkout into a temporary build/install/log base; returns install/."""
+    """`colcon build` of the checkout into a temporary build/install/log base; returns install/.
+
+    ehb_hil and the example controller in one build. colcon does not look for packages inside a
+    package, and the checkout is one, so examples/ is a base path of its own.
+    """
     assert importlib.util.find_spec("colcon_core") is not None, (
         f"colcon is not installed in {sys.prefix}: run the tests through `make test`")
     colcon = VENV_BIN / "colcon"
@@ -96,8 +103,8 @@ def colcon_install(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]
     tmp = tmp_path_factory.mktemp("colcon")
     env = dict(os.environ, COLCON_HOME=str(tmp / "colcon_home"))  # no user defaults.yaml
     # --packages-select as a ROS 2 user types it (colcon-package-selection, from colcon-common-extensions).
-    proc = run([str(colcon), "--log-base", str(tmp / "log"), "build", "--packages-select", "ehb_hil",
-                "--base-paths", str(REPO),
+    proc = run([str(colcon), "--log-base", str(tmp / "log"), "build", "--packages-select", PACKAGE, EXAMPLE,
+                "--base-paths", str(REPO), str(REPO / "examples"),
                 "--build-base", str(tmp / "build"), "--install-base", str(tmp / "install")],
                cwd=tmp, env=env)  # cwd=tmp: whatever colcon writes to cwd stays out of the checkout
     return tmp / "install", proc
@@ -142,12 +149,44 @@ def test_colcon_build_installs_marker_manifest_and_config(colcon_install):
     for config in sorted((REPO / "config").glob("*.yaml")):
         installed = prefix / "share" / PACKAGE / "config" / config.name
         assert installed.read_bytes() == config.read_bytes()
+    layouts = sorted(p for p in (REPO / PACKAGE / "layouts").iterdir() if p.suffix in (".json", ".xml"))
+    assert {p.suffix for p in layouts} == {".json", ".xml"}  # the Foxglove and PlotJuggler layouts
+    for layout in layouts:
+        assert (prefix / "share" / PACKAGE / "layouts" / layout.name).read_bytes() == layout.read_bytes()
     # colcon-ros papers over a package that does not install marker and manifest itself (with a
     # warning); the package must not rely on that fallback.
     output = proc.stdout + proc.stderr
     assert "doesn't explicitly install" not in output
     # setup.cfg keys spelt with dashes still work but are on their way out of setuptools.
     assert "dash-separated" not in output
+
+
+def test_colcon_build_installs_the_example_controller(colcon_install):
+    """`ros2 run ehb_hil_example_controller state_feedback` finds lib/<package>/state_feedback."""
+    install, proc = colcon_install
+    prefix = install / EXAMPLE
+    exe = prefix / "lib" / EXAMPLE / EXAMPLE_EXECUTABLE
+    assert exe.is_file(), f"{exe} missing\n{proc.stdout}"
+    assert os.access(exe, os.X_OK), f"{exe} is not executable"
+    assert (prefix / "share/ament_index/resource_index/packages" / EXAMPLE).is_file()
+    manifest = REPO / "examples" / EXAMPLE / "package.xml"
+    assert (prefix / "share" / EXAMPLE / "package.xml").read_bytes() == manifest.read_bytes()
+
+
+def test_colcon_installed_example_controller_runs_from_the_install(colcon_install, tmp_path):
+    """The installed console script imports the node from the install: a bad clock_mode exits 2 with one line."""
+    from ehb_hil.campaign.processes import reserve_domain_id, ros_environment
+
+    install, _ = colcon_install
+    exe = install / EXAMPLE / "lib" / EXAMPLE / EXAMPLE_EXECUTABLE
+    with reserve_domain_id() as domain:
+        env = ros_environment(domain, tmp_path / "ros_log")
+        proc = subprocess.run(["bash", "-c", 'source "$1/setup.bash"; shift; exec "$@"', "bash", str(install),
+                               str(exe), "--ros-args", "-p", "clock_mode:=bogus"],
+                              cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if "error" in line]
+    assert len(errors) == 1 and "clock_mode" in errors[0] and "Traceback" not in proc.stderr, proc.stderr
 
 
 def test_colcon_installed_simulate_runs_from_the_install(colcon_install):
@@ -204,7 +243,10 @@ def test_wheel_data_files_and_contents(wheel):
         assert data + MANIFEST.as_posix() in names
         assert archive.read(data + MANIFEST.as_posix()) == (REPO / "package.xml").read_bytes()
     assert f"{PACKAGE}/__init__.py" in names
+    assert {f"{PACKAGE}/layouts/foxglove_hil.json", f"{PACKAGE}/layouts/plotjuggler_hil.xml"} <= names
     assert not any(n.startswith("test/") for n in names), "tests must not be packaged"
+    assert not any(n.startswith("examples/") or "example_controller" in n for n in names), \
+        "the example controller is a package of its own"
 
 
 # ---- (d) the colcon-installed node executable runs the node code ---------------------------------

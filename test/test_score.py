@@ -362,3 +362,22 @@ def test_read_benchmark_reports_both_rates(bag2, capsys):
     assert result["messages"] == 6 * 751 + 1
     assert result["read_run_msg_per_s"] > 0 and result["raw_iteration_msg_per_s"] > 0
     assert "msg/s" in capsys.readouterr().out
+
+
+def test_a_realtime_run_is_scored_up_to_the_end_of_its_profile_and_a_lockstep_run_whole(bag2) -> None:
+    """What a realtime bag holds after the profile's end (the held last sample, the stop) is not scored."""
+    data = read_run(bag2)
+    end = 0.5  # s of run time: the profile ends here, the bag goes on to 0.75 s
+    after = data.t > end + 1e-9
+    assert after.sum() > 100
+    x1 = data.x1.copy()
+    x1[after] += 5.0  # what a controller does after the end is nobody's business
+    drifted = dataclasses.replace(data, x1=x1)
+    meta = {**data.meta, "clock_mode": "realtime",
+            "parameters": {**(data.meta.get("parameters") or {}), "reference": {"lead_in": 0.25, "duration": 0.25}}}
+    realtime = score_run(dataclasses.replace(drifted, meta=meta))
+    untouched = score_run(dataclasses.replace(data, meta=meta))
+    assert realtime["profile_end"] == pytest.approx(end)
+    assert realtime["metrics"]["true"]["max_abs_e_ideal"] == untouched["metrics"]["true"]["max_abs_e_ideal"] < 0.1
+    lockstep = score_run(drifted)
+    assert lockstep["profile_end"] is None and lockstep["metrics"]["true"]["max_abs_e_ideal"] > 4.0

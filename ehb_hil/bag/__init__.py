@@ -7,7 +7,8 @@ each message's sample time stays in its header. Values are SI units.
 The modules, each importing only those before it (and none rclpy): ``typestore`` (rosbags' typestore,
 opening a bag), ``writer``, ``repair``, ``reader``, ``settings`` (lead and profile start of a run),
 ``plots`` (a run's figures), ``report``, ``score`` (``ehb-hil score``), ``compare`` (``ehb-hil
-compare``), ``synth`` (bags from offline runs).
+compare``), ``export`` (``ehb-hil export``: a run as one CSV or Parquet table), ``synth`` (bags from
+offline runs).
 """
 
 from __future__ import annotations

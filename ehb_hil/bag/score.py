@@ -24,7 +24,7 @@ from ehb_hil.bag import TRUTH_TOPIC, BagError, format_value
 from ehb_hil.bag.plots import run_figures
 from ehb_hil.bag.reader import RunData, read_run
 from ehb_hil.bag.report import write_report
-from ehb_hil.bag.settings import run_settings
+from ehb_hil.bag.settings import profile_end, run_settings, scored_samples
 from ehb_hil.cliargs import OneLineParser, parse_or_exit
 from ehb_hil.core.checks import is_finite_number
 from ehb_hil.core.metrics import METRIC_NAMES, compute_metrics
@@ -256,7 +256,9 @@ def score_run(data: RunData, *, thresholds: Thresholds | Mapping[str, Any] | Non
     -------
     dict
         ``bag``, ``test_name``, ``amplitude`` (max |r|, rad), ``push_rod_lead`` (m),
-        ``profile_start`` (s), ``metrics`` (``true`` and ``measured``, :data:`METRIC_NAMES` each),
+        ``profile_start`` (s), ``profile_end`` (s: a realtime run is scored up to it, None for
+        lockstep; :func:`~ehb_hil.bag.settings.scored_samples`), ``metrics`` (``true`` and
+        ``measured``, :data:`METRIC_NAMES` each, over the scored samples),
         ``timing`` (:func:`timing_figures`), ``checks`` (name, value, limit, passed), ``passed``.
     """
     if thresholds is None:
@@ -273,9 +275,11 @@ def score_run(data: RunData, *, thresholds: Thresholds | Mapping[str, Any] | Non
     # to the applied torque where no command was recorded for an instant.
     u = np.where(np.isfinite(data.u_command), data.u_command, data.u_applied)
     metrics = {}
+    window = scored_samples(data)
     try:
         for key, x1 in (("true", data.x1), ("measured", x1_measured)):
-            metrics[key] = compute_metrics(data.t, x1, data.x_d, data.r, u, profile_start=start)
+            metrics[key] = compute_metrics(data.t[window], x1[window], data.x_d[window], data.r[window], u[window],
+                                           profile_start=start)
     except ValueError as exc:
         raise BagError(f"{data.path}: cannot score: {exc}") from None
     if data.meta.get("stopped_early"):
@@ -287,7 +291,7 @@ def score_run(data: RunData, *, thresholds: Thresholds | Mapping[str, Any] | Non
     checks = check_metrics(metrics, amplitude, limits, dropped_samples=timing["dropped_samples"])
     return {
         "bag": str(data.path), "test_name": data.meta.get("test_name", data.path.name),
-        "amplitude": amplitude, "push_rod_lead": lead, "profile_start": start,
+        "amplitude": amplitude, "push_rod_lead": lead, "profile_start": start, "profile_end": profile_end(data),
         "metrics": metrics, "timing": timing, "checks": checks,
         "passed": all(c["passed"] for c in checks),
     }

@@ -1,4 +1,4 @@
-"""The settings of a recorded run that scoring and figures need: push-rod lead and profile start.
+"""The settings of a recorded run that scoring and figures need: push-rod lead, profile start and end.
 
 Read from the bag's ``run.yaml`` (:attr:`~ehb_hil.bag.reader.RunData.meta`), else the defaults.
 """
@@ -12,7 +12,7 @@ from typing import Any
 from ehb_hil.bag.reader import RunData
 from ehb_hil.params import SCHEMA
 
-__all__ = ["run_settings"]
+__all__ = ["run_settings", "profile_end", "scored_samples"]
 
 #: The ball-screw lead of a run whose run.yaml names none (m).
 _DEFAULT_LEAD = 0.005
@@ -52,3 +52,38 @@ def run_settings(data: RunData) -> tuple[float, float]:
     if start is None:
         start = float(SCHEMA["reference"]["lead_in"].default)
     return lead, start
+
+
+def profile_end(data: RunData) -> float | None:
+    """The run time at which a realtime run's profile ends (s); None for a lockstep run, or if unknown.
+
+    From the reference's parameters in ``run.yaml`` (``lead_in`` + ``duration``), else from its
+    ``profile_duration`` on ``/diagnostics``.
+    """
+    if data.meta.get("clock_mode") != "realtime":
+        return None
+    reference = (data.meta.get("parameters") or {}).get("reference") or {}
+    try:
+        end = float(reference["lead_in"]) + float(reference["duration"])
+    except (KeyError, TypeError, ValueError):
+        records = data.diagnostics.get("ehb_hil/reference", [])
+        values = [v for v in (r.number("profile_duration") for r in records) if v is not None]
+        end = values[-1] if values else math.nan
+    return end if math.isfinite(end) and end > 0 else None
+
+
+def scored_samples(data: RunData) -> slice | Any:
+    """The samples a run is scored on: all of a lockstep run, a realtime run's up to its profile's end.
+
+    A lockstep run stops at ``run_duration``. A realtime rig cannot stop on the sample: the campaign
+    stops it once the reference reports the profile's end, so the bag also holds up to a second of
+    the last reference sample held, then the stop itself (the reference first: the controller then
+    commands 0 N·m), which no controller is asked to track.
+
+    Returns
+    -------
+    slice or numpy.ndarray of bool
+        An index into the per-sample arrays of ``data``.
+    """
+    end = profile_end(data)
+    return slice(None) if end is None else data.t <= end + 1e-9

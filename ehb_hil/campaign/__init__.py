@@ -3,6 +3,8 @@
 * :mod:`~ehb_hil.campaign.scenario` reads and validates a scenario file (no ROS).
 * :mod:`~ehb_hil.campaign.claims` checks the paper's claims against the scored tests (no ROS).
 * :mod:`~ehb_hil.campaign.summary` writes ``summary.json`` and ``report.md`` (no ROS).
+* :mod:`~ehb_hil.campaign.foreign` runs and judges a controller that is not ehb_hil's (no rclpy).
+* :mod:`~ehb_hil.campaign.layout` says which processes a test's nodes run in (no rclpy).
 * :mod:`~ehb_hil.campaign.processes` starts and stops node processes on a reserved ROS domain
   (launch-free; no rclpy import).
 * :mod:`~ehb_hil.campaign.probe` is a node of the orchestrating process hearing some topics (rclpy).

@@ -12,6 +12,9 @@
 ``auto``
     ``composed`` where it applies (lockstep, no fault signalling a node), else ``processes``.
 
+A foreign controller (a test's ``controller_command``, :mod:`ehb_hil.campaign.foreign`) always runs
+in a process of its own; composed, the other three share the ``rig`` process.
+
 Nothing here imports rclpy.
 """
 
@@ -25,10 +28,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from ehb_hil.campaign.foreign import controller_spec, parse_controller_command
 from ehb_hil.campaign.processes import NodeSpec
 from ehb_hil.campaign.scenario import ScenarioTest, run_duration
+from ehb_hil.params import params_file_text
 
 __all__ = ["RIG_CHOICES", "COMPOSED", "PROCESSES", "STOP_ORDER", "RIG_NODES", "RIG_PROCESS", "Layout",
            "choose_rig", "composed_spec", "layout_for", "REALTIME_PRIORITY", "realtime_priority_available", "realtime_prefix"]
@@ -105,12 +108,20 @@ class Layout:
         The processes, in stop order (the recorder's, alone or with the others, last).
     process_of : mapping
         Node name -> the name of the process that holds it.
+    controller_command : str or None
+        The foreign controller's command line (its process is ``controller``), None for ours.
     """
 
     rig: str
     reason: str
     specs: tuple[NodeSpec, ...]
     process_of: Mapping[str, str]
+    controller_command: str | None = None
+
+    @property
+    def foreign_controller(self) -> bool:
+        """Whether the controller under test is not ehb_hil's."""
+        return self.controller_command is not None
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -158,7 +169,7 @@ def composed_spec(per_node: Mapping[str, Mapping[str, Any]], params: Path, *, co
         A first line for the file.
     """
     document = {node: {"ros__parameters": dict(values)} for node, values in per_node.items()}
-    params.write_text((f"# {comment}\n" if comment else "") + yaml.safe_dump(document, sort_keys=False))
+    params.write_text(params_file_text(document, comment))
     return NodeSpec(RIG_PROCESS, command=[*command, *per_node], params_files=[*params_files, params])
 
 
@@ -178,18 +189,27 @@ def layout_for(test: ScenarioTest, config: Mapping[str, Mapping[str, Any]], para
     """
     chosen, reason = choose_rig(rig, mode, test)
     per_node = _node_parameters(test, config, bag, mode)
+    exe = list(executable)
+    # A HIL loop on the wall clock runs at real-time priority, as on the real rig's target: the
+    # timer-driven nodes then keep their 1 kHz against ordinary load (Linux still reserves 5 % of
+    # each core for everything else, so a runaway node cannot lock the machine). The recorder
+    # too, at the same priority: below the loop's, on two cores, it lost 80 % of the truth.
+    prefix = realtime_prefix() if mode != "lockstep" else []
+    command = test.controller_command
+    foreign = (controller_spec(parse_controller_command(command, f"test {test.name}: controller_command"), params,
+                               mode=mode, prefix=tuple(prefix)) if command is not None else None)
     if chosen == COMPOSED:
-        spec = composed_spec({node: per_node[node] for node in STOP_ORDER}, params.with_name("rig.yaml"),
+        held = [node for node in STOP_ORDER if foreign is None or node != "controller"]
+        spec = composed_spec({node: per_node[node] for node in held}, params.with_name("rig.yaml"),
                              command=[*executable, "rig"], params_files=[params],
                              comment="Written by ehb-hil campaign: what the campaign sets on each node of the composed rig.")
-        return Layout(COMPOSED, reason, (spec,), {node: RIG_PROCESS for node in STOP_ORDER})
-    exe = list(executable)
-    if mode != "lockstep":
-        # A HIL loop on the wall clock runs at real-time priority, as on the real rig's target: the
-        # timer-driven nodes then keep their 1 kHz against ordinary load (Linux still reserves 5 % of
-        # each core for everything else, so a runaway node cannot lock the machine). The recorder
-        # too, at the same priority: below the loop's, on two cores, it lost 80 % of the truth.
-        exe = realtime_prefix() + exe
-    specs = tuple(NodeSpec(node, command=exe + [node], params_files=[params] if node != "recorder" else [],
+        process_of = {node: RIG_PROCESS for node in held}
+        specs: tuple[NodeSpec, ...] = (spec,)
+        if foreign is not None:
+            process_of["controller"] = foreign.name
+            specs = (foreign, spec)  # stop order: the controller, then the rig (reference, plant, recorder)
+        return Layout(COMPOSED, reason, specs, process_of, command)
+    specs = tuple(foreign if node == "controller" and foreign is not None else
+                  NodeSpec(node, command=prefix + exe + [node], params_files=[params] if node != "recorder" else [],
                            parameters=per_node[node]) for node in STOP_ORDER)
-    return Layout(PROCESSES, reason, specs, {node: node for node in STOP_ORDER})
+    return Layout(PROCESSES, reason, specs, {node: node for node in STOP_ORDER}, command)

@@ -39,6 +39,7 @@ from ehb_hil.errors import EhbHilError
 
 __all__ = [
     "VALID_DOMAIN_IDS", "DEFAULT_DOMAIN_IDS", "DomainUnavailable", "reserve_domain_id", "ros_environment",
+    "node_search_path",
     "node_command", "module_command", "ros_arguments", "NodeProcess", "process_cpu_seconds",
     "remove_fastdds_leftovers", "FASTDDS_PROFILES", "NodeSpec", "NodeHung", "Rig", "probe_context",
 ]
@@ -155,6 +156,7 @@ def ros_environment(domain_id: int, log_dir: Path | str,
         dropped from ``PYTHONPATH`` (modules built for another interpreter).
     """
     env = dict(os.environ if base is None else base)
+    env["PATH"] = node_search_path(env.get("PATH", ""))
     env.pop("_ROS_WHEELS_BOOTSTRAP_COMPLETE", None)
     env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated; would fight ROS_AUTOMATIC_DISCOVERY_RANGE
     for name, drop in (("LD_LIBRARY_PATH", _is_foreign_library_dir),
@@ -177,6 +179,15 @@ def ros_environment(domain_id: int, log_dir: Path | str,
         "RCUTILS_LOGGING_BUFFERED_STREAM": "0",
     })
     return env
+
+
+def node_search_path(base: str | None = None) -> str:
+    """``PATH`` for node processes: this interpreter's bin directory first, so that ``python3``, ``ehb-hil`` and
+    ``ros2`` in a command line (a foreign controller's) resolve to the venv holding rclpy, as after sourcing a
+    ROS setup file."""
+    first = str(Path(sys.executable).parent)
+    rest = os.environ.get("PATH", "") if base is None else base
+    return os.pathsep.join([first, *(p for p in rest.split(os.pathsep) if p and p != first)])
 
 
 # --------------------------------------------------------------------------- command lines
@@ -205,8 +216,14 @@ def _ros_value(value: Any) -> str:
 
 
 def _looks_typed(text: str) -> bool:
+    """Whether rcl would read ``text`` as something other than a string (``true``, ``2``, ``nan``, ``1e3``)."""
     import yaml
 
+    try:
+        float(text)  # rcl reads nan, inf and 1e3 as doubles, where YAML 1.1 sees strings
+        return True
+    except ValueError:
+        pass
     try:
         return not isinstance(yaml.safe_load(text), str)
     except yaml.YAMLError:

@@ -46,14 +46,16 @@ import yaml
 
 from ehb_hil.campaign import CampaignError
 from ehb_hil.campaign.claims import SETTLING_TIME, evaluate_claims, settling_key
+from ehb_hil.campaign.foreign import CONTROLLER_NODE, contract_violations, stall_reason
 from ehb_hil.campaign.layout import (COMPOSED, REALTIME_PRIORITY, RIG_CHOICES, RIG_NODES, Layout, layout_for,
                                      realtime_priority_available)
 from ehb_hil.campaign.processes import NodeSpec, Rig, probe_context, process_cpu_seconds, reserve_domain_id
 from ehb_hil.campaign.scenario import (Scenario, ScenarioTest, configure_tests, load_scenario, resolve_tests,
-                                       run_duration)
+                                       run_duration, with_controller_command)
 from ehb_hil.cliargs import OneLineParser, parse_or_exit
 from ehb_hil.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
-from ehb_hil.topics import TOPIC_CLOCK, TOPIC_DIAGNOSTICS, TOPIC_HALL, TOPIC_PUSH_ROD
+from ehb_hil.params import params_file_text
+from ehb_hil.topics import TOPIC_CLOCK, TOPIC_COMMAND, TOPIC_DIAGNOSTICS, TOPIC_HALL, TOPIC_PUSH_ROD
 from ehb_hil.wire import Rejected, clock_from_cdr
 
 __all__ = ["CampaignOptions", "run_campaign", "node_executable", "main", "campaign_main"]
@@ -177,8 +179,7 @@ def _nested(values: Mapping[str, Any]) -> dict[str, Any]:
 def write_params_file(config: Mapping[str, Mapping[str, Any]], path: Path) -> Path:
     """The full parameter set of plant, controller and reference as one ROS 2 params file."""
     document = {node: {"ros__parameters": _nested(config[node])} for node in RIG_NODES}
-    path.write_text("# Written by ehb-hil campaign: the complete parameters of this test.\n"
-                    + yaml.safe_dump(document, sort_keys=False))
+    path.write_text(params_file_text(document, "Written by ehb-hil campaign: the complete parameters of this test."))
     return path
 
 
@@ -279,11 +280,14 @@ def _settling_figures(data: Any, score: Mapping[str, Any], bands: Sequence[float
 
     from ehb_hil.core.metrics import compute_metrics
 
+    from ehb_hil.bag.settings import scored_samples
+
     figures: dict[str, float | None] = {}
     u = np.where(np.isfinite(data.u_command), data.u_command, data.u_applied)
+    w = scored_samples(data)
     for band in bands:
-        metrics = compute_metrics(data.t, data.x1, data.x_d, data.r, u, profile_start=score["profile_start"],
-                                  band=band)
+        metrics = compute_metrics(data.t[w], data.x1[w], data.x_d[w], data.r[w], u[w],
+                                  profile_start=score["profile_start"], band=band)
         figures[settling_key(band)] = metrics["time_in_band_0p1"]
     return figures
 
@@ -397,6 +401,8 @@ class _TestRun:
             "name": test.name, "title": test.title, "status": "failed", "reason": None, "log_tail": None,
             "bag": str(self.bag), "params": str(params), "report": None, "score": None, "figures": {}, "mode": mode,
             "rig": self.layout.rig, "rig_reason": self.layout.reason,
+            "controller": ({"foreign": True, "command": test.controller_command} if test.controller_command else
+                           {"foreign": False, "type": config["controller"]["controller_type"]}),
             "realtime_priority": REALTIME_PRIORITY if mode == "realtime" and realtime_priority_available() else None}
         self.watch = _Watch()
         self.wall0 = time.monotonic()
@@ -445,7 +451,8 @@ class _TestRun:
             for spec in self.specs:
                 self.rig.start_node(spec)
         else:
-            self.failure = _start_realtime(self.rig, self.specs, self.probe, self.watch, self.options, self.abort)
+            self.failure = _start_realtime(self.rig, self.specs, self.probe, self.watch, self.options, self.abort,
+                                           reporting=self._reporting_nodes())
 
     def _ended(self) -> bool:
         """Whether the run is over: interrupted or a node exited (both a failure), or complete."""
@@ -464,9 +471,16 @@ class _TestRun:
         return watch.state in ("complete", "diverged") or (self.mode == "realtime" and watch.profile_done)
 
     def _process_label(self, process: str) -> str:
-        """A process as the reasons name it: the node, or the composed rig with the nodes it holds."""
+        """A process as the reasons name it: the node, a foreign controller with its command line, or the
+        composed rig with the nodes it holds."""
+        if process == CONTROLLER_NODE and self.layout.foreign_controller:
+            return f"controller ({self.layout.controller_command})"
         held = [node for node, owner in self.layout.process_of.items() if owner == process]
         return process if held == [process] else f"{process} ({', '.join(held)})"
+
+    def _reporting_nodes(self) -> tuple[str, ...]:
+        """The nodes that report on /diagnostics: ours (a foreign controller need not)."""
+        return tuple(n for n in RIG_NODES if not (n == CONTROLLER_NODE and self.layout.foreign_controller))
 
     # ---------------------------------------------------------------------------------- wait for the graph
     def _wait_for_start(self) -> bool:
@@ -488,7 +502,12 @@ class _TestRun:
                 self.timing["startup_s"] = now - self.wall0
                 return True
             if now - started_at > self.options.startup_timeout:
-                silent = [n for n in RIG_NODES if n not in self.watch.last_seen]
+                if self.layout.foreign_controller and not _controller_on_graph(self.probe):
+                    self.failure = (f"{self._process_label(CONTROLLER_NODE)} did not appear on the graph within "
+                                    f"{self.options.startup_timeout:g} s: no node {CONTROLLER_NODE!r} publishing "
+                                    f"{TOPIC_COMMAND}", CONTROLLER_NODE)
+                    return False
+                silent = [n for n in self._reporting_nodes() if n not in self.watch.last_seen]
                 self.failure = (f"the rig did not start within {self.options.startup_timeout:g} s (plant state "
                                 f"{self.watch.state or 'unknown'}; no diagnostics from "
                                 f"{', '.join(silent) or 'none missing'})",
@@ -507,7 +526,12 @@ class _TestRun:
             if watch.sim_time > last_progress[1]:
                 last_progress = (now, watch.sim_time)
             elif now - last_progress[0] > self.options.stall_timeout:
-                stale = sorted(RIG_NODES, key=lambda n: watch.last_seen.get(n, 0.0))
+                if self.layout.foreign_controller and self.mode == "lockstep":
+                    # The plant waits for a command: its counters say what the controller sent instead.
+                    self.failure = (stall_reason(watch.last_values.get("plant", {}), seconds=self.options.stall_timeout,
+                                                 sim_time=watch.sim_time), CONTROLLER_NODE)
+                    return
+                stale = sorted(self._reporting_nodes(), key=lambda n: watch.last_seen.get(n, 0.0))
                 culprit = stale[0] if now - watch.last_seen.get(stale[0], 0.0) > 3.0 else "plant"
                 self.failure = (f"no progress for {self.options.stall_timeout:g} s at t = {watch.sim_time:.3f} s: "
                                 f"{culprit} hung (last diagnostics {now - watch.last_seen.get(culprit, now):.1f} s "
@@ -582,13 +606,22 @@ class _TestRun:
         entry["exit_codes"] = codes
         entry["hung"] = [n for n in self.layout.names if n in rig.processes and rig[n].hung]
         entry["faults_fired"] = self.fired
+        judged = dict(codes)
+        if self.layout.foreign_controller and self.failure is None and CONTROLLER_NODE in judged:
+            # How a foreign node ends once the run is over says nothing of the control: noted, not failed
+            # (rclpy's executor, stopped by SIGINT mid-take, can raise; a user's node may not handle it).
+            code, hung = judged.pop(CONTROLLER_NODE), CONTROLLER_NODE in entry["hung"]
+            if hung or code not in (0, None):
+                entry["stop_note"] = (f"{self._process_label(CONTROLLER_NODE)} "
+                                      + ("did not exit within its stop timeout and was killed" if hung else
+                                         f"ended with {_signal_name(code)} after the stop signal"))
+        hung = [n for n in entry["hung"] if n in judged]
         if self.failure is None and self.watch.state == "diverged":
             self.failure = ("the plant diverged (state not finite): stepping stopped", "plant")
-        if self.failure is None and entry["hung"]:
-            self.failure = (f"{entry['hung'][0]} did not exit within its stop timeout and was killed",
-                            entry["hung"][0])
-        if self.failure is None and any(code not in (0, None) for code in codes.values()):
-            name = next(n for n, c in codes.items() if c not in (0, None))
+        if self.failure is None and hung:
+            self.failure = (f"{hung[0]} did not exit within its stop timeout and was killed", hung[0])
+        if self.failure is None and any(code not in (0, None) for code in judged.values()):
+            name = next(n for n, c in judged.items() if c not in (0, None))
             self.failure = (f"{self._process_label(name)} ended with {_signal_name(codes[name])}", name)
 
     def _repair_bag(self) -> None:
@@ -630,6 +663,8 @@ class _TestRun:
             entry["reason"] = self.failure[0]
             if self.failure[1] in self.rig.processes:
                 entry["log_tail"] = self.rig[self.failure[1]].tail(_LOG_TAIL)
+        elif self.layout.foreign_controller and contract_violations(self.watch.last_values.get("plant", {})):
+            entry["reason"] = contract_violations(self.watch.last_values["plant"])
         elif score is None:
             entry["reason"] = f"the bag cannot be scored: {entry.get('score_error')}"
         elif lockstep and score["timing"]["samples"] < round(simulated * float(config["plant"]["sample_rate"])) - 1:
@@ -696,13 +731,23 @@ def _unexpected_missing(score: Mapping[str, Any], config: Mapping[str, Mapping[s
     return {t: n for t, n in score["timing"]["missing_by_topic"].items() if n and t not in excused}
 
 
+def _controller_on_graph(probe: Any) -> bool:
+    """Whether a node named ``controller`` publishes the command (a foreign controller is up)."""
+    try:
+        return any(info.node_name == CONTROLLER_NODE for info in probe.node.get_publishers_info_by_topic(TOPIC_COMMAND))
+    except Exception:  # a graph query on a context being shut down: not up
+        return False
+
+
 def _start_realtime(rig: Rig, specs: Sequence[NodeSpec], probe: Any, watch: _Watch,
-                    options: CampaignOptions, abort: threading.Event) -> tuple[str, str] | None:
+                    options: CampaignOptions, abort: threading.Event, *,
+                    reporting: Sequence[str] = ("plant", "controller")) -> tuple[str, str] | None:
     """Realtime: the recorder, then plant and controller, and the reference last, once they are up.
 
     On the wall clock every node runs from its own start; the reference's first tick is the profile's
     run time 0, so it starts when the loop is ready to follow it (the plant waits at rest meanwhile,
-    the controller commanding 0 N·m without a reference).
+    the controller commanding 0 N·m without a reference). A node is up once it reports on
+    /diagnostics; a controller not in ``reporting`` (a foreign one) once it publishes the command.
     """
     by_name = {spec.name: spec for spec in specs}
     deadline = time.monotonic() + options.startup_timeout
@@ -715,14 +760,20 @@ def _start_realtime(rig: Rig, specs: Sequence[NodeSpec], probe: Any, watch: _Wat
         time.sleep(0.05)
     for name in ("plant", "controller"):
         rig.start_node(by_name[name])
-    while not {"plant", "controller"} <= set(watch.last_seen):
+
+    def missing() -> list[str]:
+        up = set(watch.last_seen)
+        if "controller" not in reporting and _controller_on_graph(probe):
+            up.add("controller")
+        return sorted({"plant", "controller"} - up)
+
+    while missing():
         probe.spin(0.1)
         for name in ("plant", "controller"):
             if not rig[name].alive:
                 return (f"{name} {_signal_name(rig[name].returncode)} at start-up", name)
         if time.monotonic() > deadline or abort.is_set():
-            missing = sorted({"plant", "controller"} - set(watch.last_seen))
-            return (f"{', '.join(missing)} did not start within {options.startup_timeout:g} s", missing[0])
+            return (f"{', '.join(missing())} did not start within {options.startup_timeout:g} s", missing()[0])
     rig.start_node(by_name["reference"])
     return None
 
@@ -789,6 +840,7 @@ def run_campaign(scenario: Scenario, tests: Sequence[ScenarioTest], configs: Map
         summary.update({
             "scenario": scenario.name, "description": scenario.description, "scenario_file": str(scenario.path),
             "mode": mode, "jobs": jobs, "rig_requested": options.rig,
+            "controller_command": sorted({t.controller_command for t in tests if t.controller_command}),
             "rig": {r["name"]: r.get("rig") for r in ordered}, "config_files": list(config_files), "status": status,
             "started": started, "wall_s": time.monotonic() - wall0,
             "simulated_s": sum(r["timing"]["simulated_s"] for r in ordered),
@@ -902,6 +954,8 @@ def _end_line(index: int, total: int, entry: Mapping[str, Any]) -> str:
     parts.append(f"{timing.get('wall_s', 0):.1f} s wall" + (f", ×{rtf:.2f} real time" if rtf else "")
                  + f", {entry.get('rig', 'processes')} rig")
     line = ", ".join(parts)
+    if entry.get("stop_note"):
+        line += f"\n      note: {entry['stop_note']}"
     if entry.get("reason"):
         line += f"\n      reason: {entry['reason']}"
     return line
@@ -930,6 +984,10 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--rig", choices=RIG_CHOICES, default="auto",
                    help="where the nodes run: composed (the four in one process, lockstep only), processes (one "
                    "process per node), auto (composed unless realtime or a fault signals a node; default)")
+    p.add_argument("--controller-command", metavar="CMD",
+                   help="test this controller instead of ehb_hil's: a command line starting a ROS 2 node that keeps "
+                   "the contract of docs/controller.md; the campaign appends --ros-args with the test's params file, "
+                   "use_sim_time, wait_for_recorder and the node name controller (default: the scenario's, else ours)")
     p.add_argument("--force", action="store_true", help="replace a non-empty --out directory")
     p.add_argument("--startup-timeout", type=float, default=CampaignOptions.startup_timeout, metavar="S",
                    help="wall time allowed for the rig to come up (s, default %(default)g)")
@@ -952,7 +1010,7 @@ def main(argv: Sequence[str] | None = None, *, prog: str = "ehb-hil campaign") -
                 raise CampaignError(f"--{name.replace('_', '-')}: expected a number of seconds > 0, got {value:g}")
         jobs = parse_jobs(args.jobs)
         scenario = load_scenario(args.scenario)
-        tests = resolve_tests(scenario, args.tests)
+        tests = with_controller_command(resolve_tests(scenario, args.tests), args.controller_command)
         if args.list:
             for test in tests:
                 print(f"{test.name:<24}{test.title}")
@@ -971,6 +1029,8 @@ def main(argv: Sequence[str] | None = None, *, prog: str = "ehb-hil campaign") -
     progress = Progress(live=options.live)
     progress.line(f"campaign {scenario.name}: {len(tests)} test(s), {mode}, rig {args.rig}, "
                   f"{campaign_jobs(options, mode, len(tests))} at once, output {out}")
+    for command in sorted({t.controller_command for t in tests if t.controller_command}):
+        progress.line(f"  controller under test: {command} (not ehb_hil's)")
     try:
         summary = run_campaign(scenario, tests, configs, out, mode=mode, options=options, progress=progress,
                                config_files=args.config)

@@ -15,9 +15,15 @@ anywhere on disk::
         parameters: {reference: {amplitude: 2.0}}
         thresholds: {measured_limits: {max_abs_z1: 0.06}}   # merged over the scenario's
         faults: [{kind: kill_node, node: controller, at: 2.0}]
+        controller_command: python3 my_controller.py   # a foreign controller (docs/controller.md)
     comparisons:                      # overlay figures of several tests
       - {name: fig5, title: ..., tests: [exp1_ftac, exp1_adaptive]}
     claims: [...]                     # see ehb_hil.campaign.claims
+    controller_command: ros2 run my_pkg my_controller  # every test: this controller instead of ours
+
+``controller_command`` (scenario or test; the test's wins, ``--controller-command`` wins over both)
+replaces ehb_hil's controller by any command line starting a node that keeps the contract of
+docs/controller.md (:mod:`ehb_hil.campaign.foreign`).
 
 Each test's parameters are: the schema defaults < the ``--config`` files < the scenario's
 ``parameters`` < the test's ``parameters`` < ``--mode``, stacked by :func:`ehb_hil.params.merge_layers`
@@ -27,6 +33,7 @@ on it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import sys
@@ -39,17 +46,20 @@ from ehb_hil.bag import BagError
 from ehb_hil.bag.score import Thresholds
 from ehb_hil.campaign import CampaignError
 from ehb_hil.campaign.claims import Claim, parse_claims
+from ehb_hil.campaign.foreign import parse_controller_command
 from ehb_hil.core.build import build_rig
 from ehb_hil.params import ParamError, file_layers, merge_layers, parse_parameters, read_yaml, show_value
 
 __all__ = ["Scenario", "ScenarioTest", "Comparison", "KillFault", "scenario_dirs", "find_scenario",
-           "available_scenarios", "load_scenario", "resolve_tests", "configure_tests", "run_duration"]
+           "available_scenarios", "load_scenario", "resolve_tests", "with_controller_command", "configure_tests",
+           "run_duration"]
 
 _NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
 _MODES = ("lockstep", "realtime")
 _RIG_NODES = ("plant", "controller", "reference", "recorder")
-_TOP_KEYS = {"scenario", "description", "mode", "parameters", "thresholds", "tests", "comparisons", "claims"}
-_TEST_KEYS = {"name", "title", "parameters", "thresholds", "faults"}
+_TOP_KEYS = {"scenario", "description", "mode", "parameters", "thresholds", "tests", "comparisons", "claims",
+             "controller_command"}
+_TEST_KEYS = {"name", "title", "parameters", "thresholds", "faults", "controller_command"}
 
 
 @dataclass(frozen=True)
@@ -73,13 +83,18 @@ class KillFault:
 
 @dataclass(frozen=True)
 class ScenarioTest:
-    """One test of a scenario: what it changes, how it is judged, what is done to it."""
+    """One test of a scenario: what it changes, how it is judged, what is done to it.
+
+    ``controller_command`` is the command line of a foreign controller that replaces ehb_hil's
+    (:mod:`ehb_hil.campaign.foreign`), None for ours.
+    """
 
     name: str
     title: str
     parameters: Mapping[str, Mapping[str, Any]]
     thresholds: Thresholds
     faults: tuple[KillFault, ...] = ()
+    controller_command: str | None = None
 
 
 @dataclass(frozen=True)
@@ -238,6 +253,28 @@ def _faults(value: Any, where: str) -> tuple[KillFault, ...]:
     return tuple(faults)
 
 
+def _controller_command(mapping: Mapping[str, Any], where: str) -> str | None:
+    if mapping.get("controller_command") is None:
+        return None
+    command = mapping["controller_command"]
+    parse_controller_command(command, f"{where}: controller_command")
+    return command
+
+
+def with_controller_command(tests: Sequence[ScenarioTest], command: str | None) -> list[ScenarioTest]:
+    """The tests with ``command`` as their controller (``--controller-command``); unchanged for None.
+
+    Raises
+    ------
+    CampaignError
+        A command that cannot start (:func:`~ehb_hil.campaign.foreign.parse_controller_command`).
+    """
+    if command is None:
+        return list(tests)
+    parse_controller_command(command, "--controller-command")
+    return [dataclasses.replace(test, controller_command=command) for test in tests]
+
+
 def load_scenario(name_or_path: str) -> Scenario:
     """Read and validate a scenario (by name or path); every problem is one :class:`CampaignError` line."""
     path = find_scenario(name_or_path)
@@ -254,6 +291,7 @@ def load_scenario(name_or_path: str) -> Scenario:
         raise CampaignError(f"{where}: mode: expected one of {', '.join(_MODES)}, got {show_value(mode)}")
     common = _parameters(document.get("parameters"), f"{where}: parameters")
     base_thresholds, _ = _thresholds({}, document.get("thresholds"), f"{where}: thresholds")
+    common_command = _controller_command(document, where)
     raw_tests = document.get("tests")
     if not isinstance(raw_tests, list) or not raw_tests:
         raise CampaignError(f"{where}: tests: expected a non-empty list of tests")
@@ -269,7 +307,8 @@ def load_scenario(name_or_path: str) -> Scenario:
         _, thresholds = _thresholds(base_thresholds, raw.get("thresholds"), f"{spot}: thresholds")
         tests.append(ScenarioTest(name=test_name, title=_text(raw.get("title"), f"{spot}: title", test_name),
                               parameters=_parameters(raw.get("parameters"), f"{spot}: parameters"),
-                              thresholds=thresholds, faults=_faults(raw.get("faults"), f"{spot}: faults")))
+                              thresholds=thresholds, faults=_faults(raw.get("faults"), f"{spot}: faults"),
+                              controller_command=_controller_command(raw, spot) or common_command))
     names = [t.name for t in tests]
     comparisons = []
     raw_comparisons = document.get("comparisons") or []

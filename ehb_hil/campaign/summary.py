@@ -70,6 +70,8 @@ def render_report(summary: Mapping[str, Any], base: Path) -> str:
              f"started {summary['started']}",
              f"- wall time {_cell(summary['wall_s'])} s for {_cell(summary['simulated_s'])} s simulated "
              f"(real-time factor {_cell(summary.get('real_time_factor'))}, start-up included)",
+             *([f"- controller under test: {', '.join(f'`{c}`' for c in summary['controller_command'])} "
+                "(not ehb_hil's; docs/controller.md)"] if summary.get("controller_command") else []),
              f"- scenario file `{summary['scenario_file']}`"
              + (f"; configuration {', '.join(f'`{c}`' for c in summary['config_files'])}"
                 if summary.get("config_files") else ""), "",

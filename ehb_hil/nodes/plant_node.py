@@ -56,7 +56,7 @@ from ehb_hil.nodes.common import (
 )
 from ehb_hil.nodes.logic.plant import (COMPLETE, DIVERGED, REJECT_REASONS, RUNNING, WAITING, PlantLogic,
                               check_plant_consistency)
-from ehb_hil.topics import FAULT_STATUS_PREFIX, TOPIC_FAULTS
+from ehb_hil.topics import FAULT_STATUS_PREFIX, TOPIC_CONTROLLER_STATE, TOPIC_FAULTS
 
 __all__ = ["PlantNode", "main", "FAULT_PARAMETERS", "REJECT_REASONS"]
 
@@ -215,6 +215,10 @@ class PlantNode(PlantLogic, Node):
         self._publish_diagnostics()  # a state change: report it now
 
     def _on_poll_lockstep(self) -> None:
+        if not self._pace_state and self._max_lead_ns is not None:
+            # A controller state publisher, discovered at the gate or a moment after it: from then on its
+            # samples are paced like the others (a controller without one must not stall the run).
+            self._pace_state = self.count_publishers(TOPIC_CONTROLLER_STATE) > 0
         if self._state == WAITING:
             # Never a fixed sleep: start once a controller can hear us and we can hear it.
             # Every sample channel must be matched, or the first samples are lost and the

@@ -164,6 +164,8 @@ class ReferenceNode(ReferenceLogic, Node):
         if t >= self._t_last:
             self._held += 1
             sample = self._last
+            if self._held == 1:
+                self._on_diagnostics(mark=False)  # the profile's end, at once: a campaign stops the test on it
         else:
             # Nearest row, expanded to t: exact evaluation costs 75-210 µs per call, too much at 1 kHz.
             k = round(t * self._rate)

@@ -27,7 +27,7 @@ Below :mod:`ehb_hil.core` only (the fault kinds): no ROS import.
 
 from __future__ import annotations
 
-from ehb_hil.params.dump import dump_yaml
+from ehb_hil.params.dump import dump_yaml, params_file_text
 from ehb_hil.params.files import load_yaml, parse_parameters, read_yaml
 from ehb_hil.params.layers import (Layer, RigConfig, check_consistency, file_layers, load_config, load_rig_config,
                                    merge, merge_layers, override_layer)
@@ -36,6 +36,7 @@ from ehb_hil.params.schema import FTAC_ESTIMATES, FTAC_GAMMA_DEFAULTS, NODES, SC
 from ehb_hil.params.spec import ParamError, ParamSpec, ParamValue, show_value
 
 __all__ = [
+    "params_file_text",
     "ParamValue",
     "ParamError",
     "ParamSpec",

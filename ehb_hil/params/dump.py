@@ -19,7 +19,7 @@ from ehb_hil.params.lookup import node_name, valid_nodes
 from ehb_hil.params.schema import GROUP_DESCRIPTIONS, NODES, SCHEMA
 from ehb_hil.params.spec import ParamSpec, ParamValue
 
-__all__ = ["dump_yaml", "main"]
+__all__ = ["dump_yaml", "params_file_text", "main"]
 
 #: The header of every generated file. It still names the module's old place: config/*.yaml are kept
 #: byte for byte as they were generated (change the two together, then regenerate config/).
@@ -36,6 +36,38 @@ def _yaml_scalar(value: ParamValue) -> str:
     if "\n" in text:
         raise ValueError(f"{value!r} does not fit on one YAML line")
     return text
+
+
+class _Quoted(str):
+    """A string value written in double quotes: rcl types a plain scalar by its look (``nan`` is a double)."""
+
+
+class _ParamsDumper(yaml.SafeDumper):
+    pass
+
+
+_ParamsDumper.add_representer(_Quoted, lambda dumper, data: dumper.represent_scalar("tag:yaml.org,2002:str",
+                                                                                     str(data), style='"'))
+
+
+def _quote_strings(value: Any) -> Any:
+    if isinstance(value, str):
+        return _Quoted(value)
+    if isinstance(value, Mapping):
+        return {key: _quote_strings(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_quote_strings(item) for item in value]
+    return value
+
+
+def params_file_text(document: Mapping[str, Mapping[str, Any]], comment: str = "") -> str:
+    """A ROS 2 params file of ``{node: {ros__parameters: {...}}}`` whose string values stay strings.
+
+    A test named ``nan`` once reached the recorder as a double: rcl reads a plain ``nan``, ``1e3`` or
+    ``.inf`` as a number whatever the schema says, so every string value is written quoted.
+    """
+    text = yaml.dump(_quote_strings(document), Dumper=_ParamsDumper, sort_keys=False, allow_unicode=True)
+    return (f"# {comment}\n" if comment else "") + text
 
 
 def dump_yaml(node: str) -> str:

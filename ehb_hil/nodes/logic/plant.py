@@ -133,6 +133,9 @@ class PlantLogic:
         self._recorder_waits = 0              # samples that waited for the recorder
         self._recorder_wait_s = 0.0           # wall time spent waiting for it
         self._recorder_gone = False           # progress publisher lost: unpaced from then on
+        # Whether the controller publishes its state (ours does, a foreign one need not): only then is
+        # the state of each sample due on disk. Set by the node from the graph.
+        self._pace_state = False
         self._t = 0.0
         self._sec = self._nanosec = -1       # stamp of the sample awaiting its command
         self._x = self._plant.x
@@ -374,7 +377,8 @@ class PlantLogic:
             pending = self._pending
             pending[TOPIC_REFERENCE].append(ns)
             pending[TOPIC_COMMAND].append(ns)
-            pending[TOPIC_CONTROLLER_STATE].append(ns)
+            if self._pace_state:
+                pending[TOPIC_CONTROLLER_STATE].append(ns)
         if self._applied == 0:
             self._wall_first_command = time.monotonic()
         self._applied += 1
