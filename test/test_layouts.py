@@ -255,9 +255,9 @@ def test_foxglove_script_does_not_wait_for_a_topic_the_bag_lacks(foxglove):
     assert len(guards) >= 3, guards
     for guard in guards:
         rest = re.sub(r"\bawaits\([^()]*\)", "", guard)
-        assert not re.search(r"\.(state|command)\b", rest), f"a sample held back for its state or command: {guard}"
-    gate = re.findall(r"\bawaits\((\w+)\.(\w+), latest\.(\w+), \1\.stamp\)", code)
-    assert sorted((field, topic) for _, field, topic in gate) == [("command", "command"), ("state", "state")], gate
+        assert not re.search(r"state|command", rest, re.I), f"a sample held back for its state or command: {guard}"
+    gate = re.findall(r"\bawaits\((\w+), latest\.(\w+), \w+\.stamp\)", code)
+    assert sorted(gate) == [("command", "command"), ("state", "state")], gate
     body = re.search(r"function awaits\((\w+): JointState \| undefined, (\w+): Time \| undefined, (\w+): Time\)"
                      r": boolean \{(.*?)\n\}", code, re.S)
     assert body, "awaits(message, topicLatest, stamp) not found"

@@ -375,7 +375,7 @@ def realtime_benchmark(seconds: float = 5.0, *, rate: float = 1000.0, run_dir: P
     from ehb_hil.campaign.probe import ProbeTopic
     from ehb_hil.nodes.common import TOPIC_DIAGNOSTICS
 
-    from ehb_hil.campaign.layout import REALTIME_PRIORITY, realtime_prefix
+    from ehb_hil.campaign.layout import REALTIME_PRIORITY, node_environment, realtime_prefix
 
     params = {"clock_mode": "realtime"}
     # At SCHED_FIFO priority where allowed, as the campaign starts realtime nodes: the figure is the rig's.
@@ -390,7 +390,7 @@ def realtime_benchmark(seconds: float = 5.0, *, rate: float = 1000.0, run_dir: P
         context = stack.enter_context(probe_context(domain_id))
         probe = _probe(context, {TOPIC_DIAGNOSTICS: ProbeTopic(DiagnosticArray, raw=False)})
         stack.callback(probe.close)
-        rig = stack.enter_context(Rig(specs, run_dir=directory, domain_id=domain_id))
+        rig = stack.enter_context(Rig(specs, run_dir=directory, domain_id=domain_id, env=node_environment("realtime")))
         diagnostics = probe.messages[TOPIC_DIAGNOSTICS]
 
         def controller() -> list[tuple[float, int, dict[str, str], int]]:

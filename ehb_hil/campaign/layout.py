@@ -21,6 +21,7 @@ Nothing here imports rclpy.
 from __future__ import annotations
 
 import functools
+import os
 import shutil
 import subprocess
 from collections.abc import Mapping, Sequence
@@ -34,7 +35,8 @@ from ehb_hil.campaign.scenario import ScenarioTest, run_duration
 from ehb_hil.params import params_file_text
 
 __all__ = ["RIG_CHOICES", "COMPOSED", "PROCESSES", "STOP_ORDER", "RIG_NODES", "RIG_PROCESS", "Layout",
-           "choose_rig", "composed_spec", "layout_for", "REALTIME_PRIORITY", "realtime_priority_available", "realtime_prefix"]
+           "choose_rig", "composed_spec", "layout_for", "REALTIME_PRIORITY", "REALTIME_ENVIRONMENT",
+           "realtime_priority_available", "realtime_prefix", "node_environment"]
 
 COMPOSED, PROCESSES = "composed", "processes"
 #: The values of ``--rig``.
@@ -47,6 +49,11 @@ RIG_NODES = ("plant", "controller", "reference")
 RIG_PROCESS = "rig"
 #: SCHED_FIFO priority of realtime node processes (1-99; low: kernel threads keep precedence).
 REALTIME_PRIORITY = 10
+#: The environment of realtime node processes, on top of the rig's: one BLAS thread each. OpenBLAS's
+#: worker threads spin while they wait; at SCHED_FIFO next to the loop's other nodes the reference's
+#: start-up (one matrix product for its table, 0.12 s alone) once spun on both cores for minutes,
+#: and realtime tests failed with "reference hung".
+REALTIME_ENVIRONMENT = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
 @functools.cache
@@ -68,6 +75,12 @@ def realtime_prefix() -> list[str]:
     """The command prefix that starts a realtime node at SCHED_FIFO :data:`REALTIME_PRIORITY`; empty where
     not allowed."""
     return ["chrt", "--fifo", str(REALTIME_PRIORITY)] if realtime_priority_available() else []
+
+
+def node_environment(mode: str) -> dict[str, str] | None:
+    """The base environment of a test's node processes: this process's, plus :data:`REALTIME_ENVIRONMENT` in
+    realtime; None (this process's, unchanged) in lockstep."""
+    return {**os.environ, **REALTIME_ENVIRONMENT} if mode == "realtime" else None
 
 
 def choose_rig(requested: str, mode: str, test: ScenarioTest) -> tuple[str, str]:

@@ -48,7 +48,7 @@ from ehb_hil.campaign import CampaignError
 from ehb_hil.campaign.claims import SETTLING_TIME, evaluate_claims, settling_key
 from ehb_hil.campaign.foreign import CONTROLLER_NODE, contract_violations, stall_reason
 from ehb_hil.campaign.layout import (COMPOSED, REALTIME_PRIORITY, RIG_CHOICES, RIG_NODES, Layout, layout_for,
-                                     realtime_priority_available)
+                                     node_environment, realtime_priority_available)
 from ehb_hil.campaign.processes import NodeSpec, Rig, probe_context, process_cpu_seconds, reserve_domain_id
 from ehb_hil.campaign.scenario import (Scenario, ScenarioTest, configure_tests, load_scenario, resolve_tests,
                                        run_duration, with_controller_command)
@@ -443,7 +443,7 @@ class _TestRun:
         self.probe = _open_probe(context, self.test.name, self.watch, clock=bool(self.test.faults))
         stack.callback(self.probe.close)
         self.rig = Rig([], run_dir=self.test_dir / "logs", domain_id=domain, stop_timeout=self.options.stop_timeout,
-                       raise_on_hang=False)
+                       raise_on_hang=False, env=node_environment(self.mode))
         self.rig.start()
 
     def _start_nodes(self) -> None:

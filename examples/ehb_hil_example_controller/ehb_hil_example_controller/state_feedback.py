@@ -8,6 +8,7 @@ parameters and how to run it.
 import math
 import signal
 import sys
+from collections import deque
 
 import rclpy
 from builtin_interfaces.msg import Time
@@ -40,7 +41,8 @@ PARAMETERS = {
     "observer.push_rod_bits": 12, "observer.push_rod_noise_std": 2.0e-6,
     "state_feedback.pole": 25.0, "state_feedback.dead_zone_width": 0.05,
     "state_feedback.load_accel_noise": 1.0, "state_feedback.motor_accel_noise": 10.0,
-    "state_feedback.disturbance_drift": 1000.0, "state_feedback.torque_limit": 5000.0}
+    "state_feedback.disturbance_drift": 1000.0, "state_feedback.torque_limit": 5000.0,
+    "state_feedback.feedback_limit": 1500.0}
 
 
 # ----------------------------------------------------------------------------- the observer's design
@@ -92,9 +94,9 @@ class StateFeedback:
     ----------
     nominal : dict
         J_l, J_m (kg·m²), C_l, C_m (N·m·s/rad), k_d (N·m/rad), beta_l, beta_r (rad), gear_ratio.
-    dt, pole, dead_zone_width, torque_limit : float
+    dt, pole, dead_zone_width, torque_limit, feedback_limit : float
         Control period (s); the four closed-loop poles at −pole (rad/s); width of the smoothed
-        dead-zone inverse in the feedforward (N·m of mesh torque); bound on |u| (N·m).
+        dead-zone inverse in the feedforward (N·m of mesh torque); bounds on |u| and on |u − u_ff| (N·m).
     load_accel_noise, motor_accel_noise, disturbance_drift : float
         The observer's process noise: unmodelled load and motor accelerations (rad/s²), drift of d (rad/s³).
     hall_resolution, push_rod_resolution, push_rod_noise : float
@@ -103,11 +105,11 @@ class StateFeedback:
 
     def __init__(self, nominal, dt, *, pole=25.0, dead_zone_width=0.05, load_accel_noise=1.0,
                  motor_accel_noise=10.0, disturbance_drift=1000.0, torque_limit=5000.0,
-                 hall_resolution=2 * math.pi / 24, push_rod_resolution=3.07e-3, push_rod_noise=2.5e-3):
+                 feedback_limit=1500.0, hall_resolution=2 * math.pi / 24, push_rod_resolution=3.07e-3, push_rod_noise=2.5e-3):
         j_l, j_m, c_l, c_m, k, i = (nominal[name] for name in ("J_l", "J_m", "C_l", "C_m", "k_d", "gear_ratio"))
         self.j_l, self.j_m, self.c_l, self.c_m, self.k, self.i = j_l, j_m, c_l, c_m, k, i
         self.beta_l, self.beta_r = nominal["beta_l"], nominal["beta_r"]
-        self.width, self.torque_limit = dead_zone_width, torque_limit
+        self.width, self.torque_limit, self.feedback_limit = dead_zone_width, torque_limit, feedback_limit
         # docs/model.md (eq. 6) in contact: x2' = a1·x3 − a2·x1 − a3·x2 + (i/J_l)·Δd,
         # x4' = b1·x1 − b2·x3 − b3·x4 + b4·u − Δd/J_m + d, with Δd = D − k_d·θ the dead zone's part.
         a1, a2, a3 = i * k / j_l, i * i * k / j_l, c_l / j_l
@@ -136,19 +138,31 @@ class StateFeedback:
         self.z, self.u_prev, self.started = [0.0] * 6, 0.0, False
 
     def predict(self, u):
-        """Advance the estimate over one period with the torque u (N·m) held, the dead zone included."""
-        z = self.z
+        """Advance the estimate over one period with the torque u (N·m) held, the dead zone included.
+        d̂ is mostly the model's error on u: with u = 0 it is held, and left out of the prediction."""
+        z, d = self.z, self.z[4]
+        if u == 0.0:
+            z = z[:4] + [0.0] + z[5:]
         dz = -self.k * min(max(z[2] - self.i * z[0], -self.beta_l), self.beta_r)
         self.z = [sum(a * x for a, x in zip(row, z)) + bu * u + bd * dz
                   for row, bu, bd in zip(self.ad, self.bu, self.bdz)]
+        if u == 0.0:
+            self.z[4] = d
 
-    def observe(self, hall, x1_rod):
-        """Predict, then correct with the Hall motor angle and push-rod load angle (rad; None if missing)."""
+    def observe(self, hall, x1_rod, torques=None):
+        """Predict over the periods since the last sample with the torques held in them (default: one
+        period of the last torque), then correct with the Hall motor angle and push-rod load angle (rad;
+        None if missing)."""
         if self.started:
-            self.predict(self.u_prev)
+            torques = (self.u_prev,) if torques is None else torques
+            for u in torques:
+                self.predict(u)
             e_hall = hall - self.z[2] if hall is not None else 0.0  # a missing measurement: zero innovation
             e_rod = x1_rod - self.z[5] if x1_rod is not None else 0.0
+            d = self.z[4]
             self.z = [x + (l_hall * e_hall + l_rod * e_rod) for x, (l_hall, l_rod) in zip(self.z, self.gain)]
+            if torques and torques[-1] == 0.0:
+                self.z[4] = d  # no torque applied: nothing to learn d̂ from
         elif hall is not None or x1_rod is not None:
             # Start at rest without twist, as the Hall sector centre is up to 0.13 rad off.
             x1 = x1_rod if x1_rod is not None else hall / self.i
@@ -185,12 +199,14 @@ class StateFeedback:
         d3 = a1 * e4 - a2 * e2 - a3 * d2
         d4_free = a1 * (b1 * e1 - b2 * e3 - b3 * e4) - a2 * d2 - a3 * d3
         k0, k1, k2, k3 = self.kp
-        u = u_ff - (k0 * e1 + k1 * e2 + k2 * d2 + k3 * d3 + d4_free) / (a1 * b4)
-        return u - self.j_m * self.z[4]  # cancel d̂, the motor acceleration the model misses
+        # The last term cancels d̂, the motor acceleration the model misses. The correction is bounded:
+        # after a stall the estimate can be far off, and a large correction then only feeds the error.
+        u_fb = -(k0 * e1 + k1 * e2 + k2 * d2 + k3 * d3 + d4_free) / (a1 * b4) - self.j_m * self.z[4]
+        return u_ff + min(max(u_fb, -self.feedback_limit), self.feedback_limit)
 
-    def step(self, hall, x1_rod, xd):
-        """One period: observe, then the torque (N·m) to hold until the next; 0 if xd is None."""
-        self.observe(hall, x1_rod)
+    def step(self, hall, x1_rod, xd, torques=None):
+        """Observe (as :meth:`observe`), then the torque (N·m) to hold until the next; 0 if xd is None."""
+        self.observe(hall, x1_rod, torques)
         u = self.control(xd) if xd is not None else 0.0
         if not math.isfinite(u) or not all(math.isfinite(x) for x in self.z):
             self.reset()  # never send a non-finite torque; start the estimate afresh
@@ -247,7 +263,7 @@ class StateFeedbackNode(Node):
         self.good_ns = dict.fromkeys(INPUTS, -1)  # the time of the latest good sample (watchdog)
         self.samples = {}                      # lockstep: stamp -> {input: value or None}
         self.answered_ns, self.command = -1, None  # lockstep: the latest sample answered, its command
-        self.last_tick_ns = None
+        self.sample_ns, self.sent = None, deque(maxlen=16)  # realtime: the latest sample used, (ns, u) sent
         if self.realtime:
             self.create_timer(self.dt, self.on_tick)
         self.get_logger().info(f"{p['clock_mode']} state-feedback controller at {p['control_rate']:g} Hz, "
@@ -313,25 +329,31 @@ class StateFeedbackNode(Node):
     def on_tick(self):
         """Realtime: one cycle on the latest samples, stamped with the node clock."""
         now = self.get_clock().now().nanoseconds
-        if self.last_tick_ns is not None:
-            # Coast over ticks the timer missed as the plant did: our last torque for 5 ms, then 0 N·m.
-            missed = round((now - self.last_tick_ns) * 1e-9 / self.dt) - 1
-            for n in range(min(missed, 100)):
-                self.law.predict(self.law.u_prev if (n + 1) * self.dt < 0.005 else 0.0)
-        self.last_tick_ns = now
         values = {kind: value if now - ns <= self.timeout_ns else None for kind, (value, ns) in self.latest.items()}
+        new = [ns for kind, (value, ns) in self.latest.items() if kind != "ref" and value is not None]
+        torques = []  # no new sample: the estimate stays at the latest one's time
+        if new:
+            # The observer steps on the plant's samples, not on our ticks: from the sample used last to
+            # this one, each period with the torque the plant held (our latest command for 5 ms, then
+            # 0 N·m). At most 10 periods: the rig's plant steps no further at one tick after a stall.
+            dt_ns, sample = round(self.dt * 1e9), max(new)
+            n = 1 if self.sample_ns is None else min(max(round((sample - self.sample_ns) / dt_ns), 1), 10)
+            for t in range(sample - n * dt_ns, sample, dt_ns):
+                sent = [(ns, u) for ns, u in self.sent if ns <= t]
+                torques.append(sent[-1][1] if sent and t - sent[-1][0] < 5_000_000 else 0.0)
+            self.sample_ns = sample
         for kind in ("hall", "rod"):  # a sensor sample corrects the observer once, not at every tick
             self.latest[kind] = (None, self.latest[kind][1])
-        self.cycle(now, values)
+        self.sent.append((now, self.cycle(now, values, torques).effort[0]))
 
-    def cycle(self, ns, values):
+    def cycle(self, ns, values, torques=None):
         """Observer, law and watchdog at time ``ns`` (the sample's stamp or the node clock) on the inputs
         ``values`` (None if missing); publish and return the command stamped ``ns``."""
         self.good_ns.update({kind: ns for kind, value in values.items() if value is not None})
         # The watchdog: no torque on data older than sensor_timeout; the observer runs on.
         stale = any(ns - good > self.timeout_ns for good in self.good_ns.values())
         xd = values["ref"]
-        u = self.law.step(values["hall"], values["rod"], None if stale else xd)
+        u = self.law.step(values["hall"], values["rod"], None if stale else xd, torques)
         z = self.law.z
         # NaN where unused, never empty: rclpy writes an empty float64 array that strict bag readers reject.
         command = JointState(name=["motor"], position=[NAN], velocity=[NAN], effort=[u])
