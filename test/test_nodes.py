@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import re
 import signal
+import sys
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -104,7 +105,8 @@ def test_ros_environment_lets_the_child_bootstrap_itself(tmp_path: Path) -> None
     assert env["LD_LIBRARY_PATH"] == "/usr/local/lib"
     assert env["ROS_DOMAIN_ID"] == "42" and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
     assert env["ROS_LOG_DIR"] == str(tmp_path) and env["RMW_IMPLEMENTATION"] == "rmw_fastrtps_cpp"
-    assert env["PATH"] == "/usr/bin"
+    # This interpreter's bin directory first: a foreign controller's `python3` or `ros2` is the venv's.
+    assert env["PATH"] == f"{Path(sys.executable).parent}:/usr/bin"
 
 
 def test_ros_arguments_keep_types() -> None:
