@@ -13,13 +13,14 @@ offline runs).
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from ehb_hil.errors import EhbHilError
 from ehb_hil.topics import RIG_TOPICS, TOPIC_TRUTH
 
 __all__ = ["BagError", "DEFAULT_TOPICS", "DISCOVERED_PREFIX", "TRUTH_TOPIC", "RUN_METADATA_FILE",
-           "TRUNCATED_SUFFIX", "format_value"]
+           "TRUNCATED_SUFFIX", "format_value", "refuse_to_overwrite"]
 
 
 class BagError(EhbHilError):
@@ -37,6 +38,15 @@ TRUTH_TOPIC = TOPIC_TRUTH
 RUN_METADATA_FILE = "run.yaml"
 #: Suffix given to the original of a repaired truncated ``.mcap``.
 TRUNCATED_SUFFIX = ".truncated"
+
+
+def refuse_to_overwrite(path: Path, *, force: bool, what: str) -> None:
+    """Raise BagError if ``path`` holds something (a file, or a non-empty directory) and not ``force``."""
+    if force or not path.exists():
+        return
+    if path.is_dir() and not any(path.iterdir()):
+        return
+    raise BagError(f"{path}: {what} exists (use --force to overwrite it)")
 
 
 def format_value(value: Any, digits: int = 6) -> str:

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ehb_hil.bag import BagError
+from ehb_hil.bag import BagError, refuse_to_overwrite
 from ehb_hil.bag.reader import RunData, fault_windows, read_run
 from ehb_hil.bag.settings import run_settings
 from ehb_hil.cliargs import OneLineParser, parse_or_exit
@@ -384,11 +384,10 @@ def _resolve(bag: str, out: str | None, fmt: str | None) -> tuple[Path, str]:
     return path, fmt
 
 
-def _refuse_to_overwrite(path: Path, *, force: bool) -> None:
+def _check_output(path: Path, *, force: bool) -> None:
     if path.is_dir():
         raise BagError(f"--out {path}: is a directory; give a file name")
-    if path.exists() and not force:
-        raise BagError(f"{path}: the export file exists (use --force to overwrite it)")
+    refuse_to_overwrite(path, force=force, what="the export file")
 
 
 def export_run(bag: str | Path, out: str | Path | None = None, *, fmt: str | None = None,
@@ -420,7 +419,7 @@ def export_run(bag: str | Path, out: str | Path | None = None, *, fmt: str | Non
     if fmt is not None and fmt not in FORMATS:
         raise BagError(f"--format: unknown format {fmt!r}; valid: {', '.join(FORMATS)}")
     path, fmt = _resolve(str(bag), None if out is None else str(out), fmt)
-    _refuse_to_overwrite(path, force=force)
+    _check_output(path, force=force)
     data = read_run(bag)
     (write_csv if fmt == "csv" else write_parquet)(data, path)
     return path, fmt, data

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from ehb_hil.bag import TRUTH_TOPIC, BagError, format_value
+from ehb_hil.bag import TRUTH_TOPIC, BagError, format_value, refuse_to_overwrite
 from ehb_hil.bag.plots import run_figures
 from ehb_hil.bag.reader import RunData, read_run
 from ehb_hil.bag.report import write_report
@@ -32,7 +32,7 @@ from ehb_hil.core.sensors import push_rod_to_angle
 from ehb_hil.errors import EXIT_FAILED, EXIT_OK, EXIT_USAGE
 from ehb_hil.params import show_value
 
-__all__ = ["Thresholds", "check_metrics", "failed_checks_text", "load_thresholds", "main", "refuse_to_overwrite",
+__all__ = ["Thresholds", "check_metrics", "failed_checks_text", "load_thresholds", "main",
            "score_run", "timing_figures"]
 
 _CONTROLLER_STATUS = "ehb_hil/controller"
@@ -331,15 +331,6 @@ def _parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite an existing --report file or the figures "
                    "in a non-empty --plots directory")
     return p
-
-
-def refuse_to_overwrite(path: Path, *, force: bool, what: str) -> None:
-    """Raise BagError if ``path`` holds something (a file, or a non-empty directory) and not ``force``."""
-    if force or not path.exists():
-        return
-    if path.is_dir() and not any(path.iterdir()):
-        return
-    raise BagError(f"{path}: {what} exists (use --force to overwrite it)")
 
 
 def main(argv: Sequence[str] | None = None, *, prog: str = "ehb-hil score") -> int:

@@ -9,6 +9,9 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from ehb_hil.bag.reader import RunData
 from ehb_hil.params import SCHEMA
 
@@ -72,7 +75,7 @@ def profile_end(data: RunData) -> float | None:
     return end if math.isfinite(end) and end > 0 else None
 
 
-def scored_samples(data: RunData) -> slice | Any:
+def scored_samples(data: RunData) -> slice | NDArray[np.bool_]:
     """The samples a run is scored on: all of a lockstep run, a realtime run's up to its profile's end.
 
     A lockstep run stops at ``run_duration``. A realtime rig cannot stop on the sample: the campaign

@@ -23,6 +23,7 @@ from pathlib import Path
 
 from ehb_hil.campaign import CampaignError
 from ehb_hil.campaign.processes import NodeSpec, node_search_path
+from ehb_hil.wire import COMMAND_REJECT_REASONS
 
 __all__ = ["CONTROLLER_NODE", "parse_controller_command", "controller_spec", "contract_violations",
            "stall_reason"]
@@ -32,7 +33,7 @@ __all__ = ["CONTROLLER_NODE", "parse_controller_command", "controller_spec", "co
 CONTROLLER_NODE = "controller"
 #: Plant rejections a controller that keeps the contract never causes. ``stamp_old`` is not among them:
 #: a lockstep resend can be answered twice, and the second answer then arrives after its sample.
-_VIOLATIONS = ("decode", "joint_name", "length", "huge", "stamp_mismatch")
+_VIOLATIONS = (*COMMAND_REJECT_REASONS, "stamp_mismatch")
 _WHAT = {"decode": "bytes that are not a sensor_msgs/JointState", "joint_name": "names other than [motor]",
          "length": "an effort that is not exactly one value", "huge": "|u| > 1e6 N·m",
          "stamp_mismatch": "a stamp that is not the sample's"}
@@ -70,8 +71,8 @@ def parse_controller_command(text: object, where: str) -> tuple[str, ...]:
         raise CampaignError(f"{where}: {program!r} not found on PATH")
     if "--ros-args" in argv:
         # Ours are appended; a second section would be legal, but a user's `-r __node:=x` would then lose.
-        raise CampaignError(f"{where}: give the command without --ros-args (the campaign appends the node name, "
-                            "the params file and use_sim_time)")
+        raise CampaignError(f"{where}: give the command without --ros-args (the campaign appends the params file, "
+                            "use_sim_time, wait_for_recorder and the node name)")
     return argv
 
 

@@ -278,9 +278,8 @@ def _open_probe(context: Any, test: str, watch: _Watch, *, clock: bool = False) 
 def _settling_figures(data: Any, score: Mapping[str, Any], bands: Sequence[float]) -> dict[str, float | None]:
     import numpy as np
 
-    from ehb_hil.core.metrics import compute_metrics
-
     from ehb_hil.bag.settings import scored_samples
+    from ehb_hil.core.metrics import compute_metrics
 
     figures: dict[str, float | None] = {}
     u = np.where(np.isfinite(data.u_command), data.u_command, data.u_applied)
@@ -663,8 +662,9 @@ class _TestRun:
             entry["reason"] = self.failure[0]
             if self.failure[1] in self.rig.processes:
                 entry["log_tail"] = self.rig[self.failure[1]].tail(_LOG_TAIL)
-        elif self.layout.foreign_controller and contract_violations(self.watch.last_values.get("plant", {})):
-            entry["reason"] = contract_violations(self.watch.last_values["plant"])
+        elif (self.layout.foreign_controller
+              and (broken := contract_violations(self.watch.last_values.get("plant", {})))):
+            entry["reason"] = broken
         elif score is None:
             entry["reason"] = f"the bag cannot be scored: {entry.get('score_error')}"
         elif lockstep and score["timing"]["samples"] < round(simulated * float(config["plant"]["sample_rate"])) - 1:
@@ -840,7 +840,7 @@ def run_campaign(scenario: Scenario, tests: Sequence[ScenarioTest], configs: Map
         summary.update({
             "scenario": scenario.name, "description": scenario.description, "scenario_file": str(scenario.path),
             "mode": mode, "jobs": jobs, "rig_requested": options.rig,
-            "controller_command": sorted({t.controller_command for t in tests if t.controller_command}),
+            "controller_command": _controller_commands(tests),
             "rig": {r["name"]: r.get("rig") for r in ordered}, "config_files": list(config_files), "status": status,
             "started": started, "wall_s": time.monotonic() - wall0,
             "simulated_s": sum(r["timing"]["simulated_s"] for r in ordered),
@@ -885,6 +885,11 @@ def run_campaign(scenario: Scenario, tests: Sequence[ScenarioTest], configs: Map
     write_summary(json_safe(summary), out / "summary.json")
     write_report(json_safe(summary), out / "report.md")
     return summary
+
+
+def _controller_commands(tests: Sequence[ScenarioTest]) -> list[str]:
+    """The foreign controllers' command lines among ``tests`` (summary, first lines), sorted."""
+    return sorted({t.controller_command for t in tests if t.controller_command})
 
 
 def _run_all(tests: Sequence[ScenarioTest], one: Any, jobs: int, abort: threading.Event) -> None:
@@ -1029,7 +1034,7 @@ def main(argv: Sequence[str] | None = None, *, prog: str = "ehb-hil campaign") -
     progress = Progress(live=options.live)
     progress.line(f"campaign {scenario.name}: {len(tests)} test(s), {mode}, rig {args.rig}, "
                   f"{campaign_jobs(options, mode, len(tests))} at once, output {out}")
-    for command in sorted({t.controller_command for t in tests if t.controller_command}):
+    for command in _controller_commands(tests):
         progress.line(f"  controller under test: {command} (not ehb_hil's)")
     try:
         summary = run_campaign(scenario, tests, configs, out, mode=mode, options=options, progress=progress,
